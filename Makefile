@@ -1,0 +1,52 @@
+# balbot: every target creates the virtual environment on first use.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+BALBOT := $(VENV)/bin/balbot
+BUILD  := build
+PORT   ?= /dev/ttyACM0
+
+.PHONY: all sim test bench firmware target-check flash emulate fuzz lint clean
+
+all: test
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev]'
+	touch $@
+
+# Main job: the paper's circle, SMC, 30 s; plot and metrics in build/sim/.
+sim: $(VENV)/.installed
+	@mkdir -p $(BUILD)/sim
+	$(BALBOT) sim --trajectory circle --duration 30 --controller smc \
+		--plot $(BUILD)/sim/circle.png --json $(BUILD)/sim/circle.json
+
+test: $(VENV)/.installed
+	$(PY) -m ruff check codegen host hil tests
+	$(PY) -m pytest -q
+
+bench: $(VENV)/.installed
+	@mkdir -p $(BUILD)
+	$(PY) -m tests.bench --out $(BUILD)/bench.json
+
+firmware: $(VENV)/.installed
+	$(BALBOT) gen --out $(BUILD)/firmware
+
+target-check: $(VENV)/.installed
+	$(PY) -m pytest -q -m target
+
+flash: $(VENV)/.installed
+	$(BALBOT) flash --port $(PORT)
+
+emulate: $(VENV)/.installed
+	$(BALBOT) emulate --speed 1
+
+fuzz: $(VENV)/.installed
+	$(PY) -m hil.fuzz --runs 200000 --out $(BUILD)/fuzz
+
+lint: $(VENV)/.installed
+	$(PY) -m ruff check codegen host hil tests
+
+clean:
+	rm -rf $(BUILD)

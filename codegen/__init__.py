@@ -1,0 +1,1 @@
+"""balbot code generation: robot description -> CasADi model/controllers -> C and sketch."""

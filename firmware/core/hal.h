@@ -1,0 +1,56 @@
+/* balbot hardware-abstraction layer: the only thing the portable core knows of the board.
+ * Implemented by firmware/hal/opencr (real OpenCR APIs) and firmware/hal/emu (the emulated
+ * OpenCR in hil/). C11 / C++11; no heap. */
+#ifndef BALBOT_HAL_H
+#define BALBOT_HAL_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* The one clock: microseconds since boot. In the emulator it is simulated time only. */
+uint64_t hal_time_us(void);
+
+/* IMU exactly as OpenCR's cIMU reports it: rpy[] in degrees (0 roll, 1 pitch, 2 yaw),
+ * gyroData[] in raw LSB (16.4 LSB per deg/s). Returns false when the IMU is not ready. */
+typedef struct {
+  float rpy_deg[3];
+  int16_t gyro_raw[3];
+} hal_imu_t;
+bool hal_imu_read(hal_imu_t *out);
+
+/* Motors, by role. Wheels are in velocity mode, knees in position mode (Dynamixel units:
+ * velocity 0.229 rev/min per LSB, position 4096 ticks per rev, as on the servo). */
+enum { HAL_WHEEL_L = 0, HAL_WHEEL_R = 1, HAL_KNEE_L = 2, HAL_KNEE_R = 3, HAL_NUM_MOTORS = 4 };
+
+typedef struct {
+  int32_t present_position[HAL_NUM_MOTORS]; /* ticks (multi-turn for wheels) */
+  int32_t present_velocity[HAL_NUM_MOTORS]; /* 0.229 rev/min units */
+  uint8_t hw_error[HAL_NUM_MOTORS];         /* Hardware Error Status / packet error byte */
+  uint8_t ok_mask;                          /* bit i set: motor i answered this read */
+} hal_motors_t;
+
+/* One group (sync) read of all four servos. Must return within a bounded time even when a
+ * servo is silent (a missing servo clears its ok_mask bit; it must not stall every loop). */
+bool hal_motors_read(hal_motors_t *out);
+/* One group (sync) write: wheel goal velocities (units), knee goal positions (ticks). */
+bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]);
+/* Torque Enable of the wheel pair and of the knee pair. */
+bool hal_motors_torque(bool wheels_on, bool knees_on);
+
+/* Host serial link (USB CDC on the OpenCR). Neither call ever blocks. */
+size_t hal_serial_read(uint8_t *buf, size_t max);
+size_t hal_serial_write(const uint8_t *buf, size_t len); /* returns bytes accepted */
+size_t hal_serial_tx_free(void);                         /* bytes writable without blocking */
+
+/* Battery voltage in volts (OpenCR: the board's supply measurement). */
+float hal_battery_voltage(void);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* BALBOT_HAL_H */

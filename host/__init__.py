@@ -1,0 +1,1 @@
+"""balbot host: protocol codec, robot link, and the `balbot` command line."""
