@@ -1,0 +1,86 @@
+/* balbot portable core: public API. The board layer (OpenCR sketch, or the emulator) calls
+ * balbot_init() once and balbot_poll() as often as it can; everything else is for the
+ * emulator, the host-side C tests and telemetry. C11 / C++11; no heap; single instance.
+ *
+ * The core only sees firmware/core/hal.h. All times come from hal_time_us(). */
+#ifndef BALBOT_BALBOT_H
+#define BALBOT_BALBOT_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* Operating modes (the protocol's mode command carries these numbers). */
+typedef enum {
+  BALBOT_MODE_IDLE = 0,    /* torque off on every servo */
+  BALBOT_MODE_BALANCE = 1, /* balance in place: v_ref = w_ref = 0 */
+  BALBOT_MODE_TELEOP = 2,  /* host streams v, w, knee height setpoints */
+  BALBOT_MODE_TRACK = 3,   /* host streams timed reference points; eq. 36-42 on board */
+  BALBOT_MODE_ONBOARD = 4  /* constant v_r, w_r of the last point, propagated on board */
+} balbot_mode_t;
+
+/* Fault / status flags (bit mask). Same bits as the protocol spec's telemetry `faults`. */
+enum {
+  BALBOT_FAULT_TILT = 1u << 0,         /* |pitch| > tilt_cutoff_deg: wheels off until re-armed */
+  BALBOT_FAULT_HOST_TIMEOUT = 1u << 1, /* no setpoint/heartbeat for host_timeout_ms */
+  BALBOT_FAULT_MOTOR_MISSING = 1u << 2,/* a servo did not answer the group read */
+  BALBOT_FAULT_MOTOR_ERROR = 1u << 3,  /* a servo reported a hardware error */
+  BALBOT_FAULT_IMU = 1u << 4,          /* the IMU was not ready */
+  BALBOT_FAULT_LOW_BATTERY = 1u << 5,  /* battery below low_battery_v */
+  BALBOT_FAULT_OVERRUN = 1u << 6,      /* at least one control period overran (see counter) */
+  BALBOT_FAULT_TRACK_STARVED = 1u << 7 /* track mode: no future reference point left */
+};
+
+/* Controller selection (the `controller` of the mode command). */
+typedef enum { BALBOT_CTRL_SMC = 0, BALBOT_CTRL_LQR = 1 } balbot_controller_t;
+
+/* Snapshot of the core, for telemetry and tests. Units: SI, rad. */
+typedef struct {
+  uint64_t t_us;            /* hal_time_us() at the start of the last control step */
+  uint32_t steps;           /* control steps run */
+  uint32_t overruns;        /* steps started more than one period late */
+  uint32_t faults;          /* BALBOT_FAULT_* */
+  uint8_t mode;             /* balbot_mode_t */
+  uint8_t controller;       /* balbot_controller_t */
+  bool wheels_on;           /* wheel torque currently enabled */
+  float pose[3];            /* odometry x, y, theta (eq. 21) */
+  float att[4];             /* pitch, pitch_rate, roll, roll_rate */
+  float v, yaw_rate;        /* measured forward speed, yaw rate */
+  float v_ref, w_ref;       /* what the balance / yaw controllers were asked for */
+  float c_theta, c_y;       /* torques (eq. 33, 25) */
+  float s1, s_eta, lyap;    /* sliding surfaces S1 (eq. 31), S_eta (eq. 23), V (eq. 44) */
+  float e[3];               /* tracking errors (eq. 38) */
+  float qr[3];              /* current reference pose */
+  float knee_cmd[2];        /* knee angle commands */
+  int32_t wheel_goal[2];    /* last goal velocity written, units */
+  int32_t knee_goal[2];     /* last goal position written, ticks */
+  float battery_v;
+  uint32_t step_us_max;     /* longest control step seen, us (board time) */
+} balbot_status_t;
+
+/* Board entry points. */
+void balbot_init(void);
+void balbot_poll(void);
+
+/* Direct commands (also what the protocol handlers call). Return false when refused. */
+bool balbot_set_mode(balbot_mode_t mode, balbot_controller_t controller);
+bool balbot_set_setpoint(float v, float w, float height); /* teleop; feeds the watchdog */
+void balbot_heartbeat(void);                              /* feeds the watchdog */
+/* Track mode: a reference point q_r=(x,y,theta), mu_r=(v_r,w_r), due at robot time t_us. */
+bool balbot_push_reference(uint64_t t_us, const float qr[3], const float mur[2]);
+
+/* Live parameters: id = index in robot.tunables() (firmware/core generated table). */
+size_t balbot_param_count(void);
+bool balbot_param_get(uint16_t id, float *value);
+bool balbot_param_set(uint16_t id, float value); /* false: unknown id or out of bounds */
+
+const balbot_status_t *balbot_status(void);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* BALBOT_BALBOT_H */
