@@ -1,0 +1,314 @@
+"""The controllers of the paper's Fig. 2 as CasADi functions, built from the robot description.
+
+Every block is designed on the nominal reduced model (``codegen.model.reduced_model``) only.
+Physical constants and the control period are baked in; the ``gains`` input of a block is
+its ``[gains.*]`` section of robot.toml in file order (live-tunable on the robot).
+``control_step`` composes the blocks into the one function the firmware runs each period,
+so the firmware and the offline simulation execute the same graph.
+
+Conventions: yaw counter-clockwise positive, ``C_theta = C_L + C_R``, ``C_y = C_R - C_L``
+(eq. 10-11 as printed; eq. 6 maps left/right the other way). Wheel rates are relative to the
+body (what a body-mounted servo measures and commands), forward positive.
+"""
+
+from __future__ import annotations
+
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+from codegen.model import ReducedModel, reduced_model
+from codegen.robot import Robot
+from codegen.units import LegGeometry, Units
+
+__all__ = ["build_blocks", "lqr_gains", "default_params", "STATE", "TELEMETRY", "SENSORS", "CMD",
+           "REF", "GOAL"]
+
+# Layout of control_step's vectors (names in order; the firmware gets them as #defines).
+SENSORS = ["roll_deg", "pitch_deg", "gyro_x_raw", "gyro_y_raw", "gyro_z_raw",
+           "wheel_vel_l", "wheel_vel_r", "wheel_dticks_l", "wheel_dticks_r",
+           "knee_ticks_l", "knee_ticks_r"]
+STATE = ["x", "y", "theta", "z", "w_prev_l", "w_prev_r", "dl", "pitch_prev",
+         "v_ref_prev", "w_ref_prev"]
+REF = ["x_r", "y_r", "theta_r", "v_r", "w_r", "dt"]
+CMD = ["track", "v_sp", "w_sp", "knee_height", "reset"]
+TELEMETRY = ["pitch", "pitch_rate", "roll", "roll_rate", "v", "yaw_rate", "x", "y", "theta",
+             "x_ref", "y_ref", "theta_ref", "v_ref", "w_ref", "e1", "e2", "e3",
+             "c_theta", "c_y", "knee_l", "knee_r", "s1", "s_eta", "lyap"]
+GOAL = ["wheel_goal_l", "wheel_goal_r", "knee_goal_l", "knee_goal_r"]
+
+
+def sat(x: ca.SX) -> ca.SX:
+    """Boundary-layer replacement of sgn (section III.A: avoids chattering)."""
+    return ca.fmin(ca.fmax(x, -1.0), 1.0)
+
+
+def clamp(x: ca.SX, lo, hi) -> ca.SX:
+    return ca.fmin(ca.fmax(x, lo), hi)
+
+
+def wrap(a: ca.SX) -> ca.SX:
+    return ca.atan2(ca.sin(a), ca.cos(a))
+
+
+def sinc(a: ca.SX) -> ca.SX:
+    """sin(a)/a without the 0/0 (the guarded division keeps the unused branch finite)."""
+    small = ca.fabs(a) < 1e-4
+    return ca.if_else(small, 1 - a * a / 6, ca.sin(a) / ca.if_else(small, 1, a))
+
+
+def gains(robot: Robot, section: str) -> list[str]:
+    return [p.name for p in robot.section(f"gains.{section}")]
+
+
+def lqr_gains(robot: Robot, m: ReducedModel | None = None) -> tuple[np.ndarray, float]:
+    """Discrete LQR on the nominal reduced model at the control period (the baseline).
+
+    Balance/speed states ``[pitch, pitch_rate, v - v_ref, z]`` with input C_theta (A22 left
+    out, as in the SMC: the servo's velocity loop absorbs friction); yaw-rate error with C_y.
+    Returns ``(K[4], k_yaw)`` for ``C_theta = -K x`` and ``C_y = -k_yaw (w - w_ref)``."""
+    m = m or reduced_model(robot)
+    T = 1.0 / robot["control_rate_hz"]
+    A = np.array([[0, 1, 0, 0], [m.A43, 0, 0, 0], [m.A23, 0, 0, 0], [0, 0, 1, 0]], float)
+    B = np.array([[0], [m.B4], [m.B2], [0]], float)
+    n = A.shape[0]
+    E = scipy.linalg.expm(np.block([[A, B], [np.zeros((1, n + 1))]]) * T)
+    Ad, Bd = E[:n, :n], E[:n, n:]
+    Q = np.diag([robot["lqr_q_pitch"], robot["lqr_q_rate"], robot["lqr_q_speed"],
+                 robot["lqr_q_int"]])
+    Rm = np.array([[robot["lqr_r"]]])
+    P = scipy.linalg.solve_discrete_are(Ad, Bd, Q, Rm)
+    K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad).ravel()
+    # yaw: w' = B6 C_y -> w+ = w + T B6 C_y
+    a, bb, q, r = 1.0, T * m.B6, robot["lqr_q_yaw"], robot["lqr_r_yaw"]
+    p = scipy.linalg.solve_discrete_are(np.array([[a]]), np.array([[bb]]), np.array([[q]]),
+                                        np.array([[r]]))[0, 0]
+    k_yaw = bb * p * a / (r + bb * p * bb)
+    return K, float(k_yaw)
+
+
+def build_blocks(robot: Robot) -> dict[str, ca.Function]:
+    """All controller blocks plus ``control_step``, as CasADi functions (SX, inlined)."""
+    m = reduced_model(robot)
+    u = Units(robot)
+    leg = LegGeometry(robot)
+    R, b = robot["wheel_radius"], robot["half_track"]
+    T = 1.0 / robot["control_rate_hz"]
+    J_c, J_d = m.j_common(R), m.j_differential(R, b)
+    sym = ca.SX.sym
+    f: dict[str, ca.Function] = {}
+
+    # --- measure: OpenCR units -> robot frame (IMU library: rpy deg, gyro LSB) ----------
+    imu, wv, wdt, kt = sym("imu", 5), sym("wheel_vel", 2), sym("wheel_dticks", 2), sym(
+        "knee_ticks", 2)
+    att = ca.vertcat(u.deg_to_rad(imu[1]), u.gyro_rate(imu[3]), u.deg_to_rad(imu[0]),
+                     u.gyro_rate(imu[2]))
+    wrel = ca.vertcat(u.wheel_rate(wv[0], 0), u.wheel_rate(wv[1], 1))
+    dphi = ca.vertcat(u.wheel_angle(wdt[0], 0), u.wheel_angle(wdt[1], 1))
+    knee = ca.vertcat(u.knee_angle(kt[0]), u.knee_angle(kt[1]))
+    f["measure"] = ca.Function("measure", [imu, wv, wdt, kt], [att, wrel, dphi, knee],
+                               ["imu", "wheel_vel", "wheel_dticks", "knee_ticks"],
+                               ["att", "wrel", "dphi", "knee"])
+
+    # --- odometry, eq. 16-22 ------------------------------------------------------------
+    # The encoders turn with the body, so a wheel's ground travel is R (dphi_rel + dpitch).
+    # Eq. 19 divides by b as the full track; Table 1's b is the half track: 2 b here.
+    pose, dph, dpitch, wr, prate = sym("pose", 3), sym("dphi", 2), sym("dpitch"), sym(
+        "wrel", 2), sym("pitch_rate")
+    ds_l, ds_r = R * (dph[0] + dpitch), R * (dph[1] + dpitch)
+    ds = (ds_r + ds_l) / 2  # eq. 20
+    dth = (ds_r - ds_l) / (2 * b)  # eq. 19
+    pose_next = pose + ca.vertcat(ds * ca.cos(pose[2] + dth / 2), ds * ca.sin(pose[2] + dth / 2),
+                                  dth)  # eq. 21
+    v_meas = R * ((wr[0] + wr[1]) / 2 + prate)
+    yaw_rate = R * (wr[1] - wr[0]) / (2 * b)
+    f["odometry"] = ca.Function("odometry", [pose, dph, dpitch, wr, prate],
+                                [pose_next, v_meas, yaw_rate],
+                                ["pose", "dphi", "dpitch", "wrel", "pitch_rate"],
+                                ["pose_next", "v", "yaw_rate"])
+
+    # --- reference propagation, eq. 36 (exact along an arc) ------------------------------
+    qr, mur, dt = sym("qr", 3), sym("mur", 2), sym("dt")
+    half = mur[1] * dt / 2
+    step = mur[0] * dt * sinc(half)
+    qr_next = ca.vertcat(qr[0] + step * ca.cos(qr[2] + half), qr[1] + step * ca.sin(qr[2] + half),
+                         qr[2] + mur[1] * dt)
+    f["reference"] = ca.Function("reference", [qr, mur, dt], [qr_next], ["qr", "mur", "dt"],
+                                 ["qr_next"])
+
+    # --- motion command generator, eq. 37-45 ---------------------------------------------
+    # Eq. 37 prints x~ = x - x_r; eq. 39 holds for the error r(theta) (q_r - q): we use that.
+    # The 1/e3bar of eq. 42 is regularised as e3bar / (e3bar^2 + eps^2): exact away from
+    # e3bar = 0, and where e3bar ~ 0 we have sin(e3) e2 ~ -alpha e2^2 <= 0, so the residual
+    # it adds to eq. 45 is non-positive there. 1 + alpha e1 is kept >= 0.25 (eq. 42 is
+    # singular at e1 = -1/alpha).
+    q, g_m, lim = sym("q", 3), sym("gains", 4), sym("limits", 2)
+    k1, k2, alpha, eps = g_m[0], g_m[1], g_m[2], g_m[3]
+    dx, dy = qr[0] - q[0], qr[1] - q[1]
+    e1 = ca.cos(q[2]) * dx + ca.sin(q[2]) * dy
+    e2 = -ca.sin(q[2]) * dx + ca.cos(q[2]) * dy
+    e3 = wrap(qr[2] - q[2])
+    e3b = e3 + alpha * e2  # eq. 40
+    v_r, w_r = mur[0], mur[1]
+    v_ref = k1 * e1 + v_r * ca.cos(e3)  # eq. 42
+    w_ref = (k2 * e3b + v_r * ca.sin(e3) * e2 * e3b / (e3b**2 + eps**2)
+             + alpha * v_r * ca.sin(e3) + w_r) / ca.fmax(1 + alpha * e1, 0.25)
+    mu_ref = ca.vertcat(clamp(v_ref, -lim[0], lim[0]), clamp(w_ref, -lim[1], lim[1]))
+    lyap = 0.5 * (e1**2 + e2**2 + e3b**2)  # eq. 44
+    f["motion_command"] = ca.Function(
+        "motion_command", [q, qr, mur, g_m, lim], [mu_ref, ca.vertcat(e1, e2, e3), lyap],
+        ["q", "qr", "mur", "gains", "limits"], ["mu_ref", "e", "lyap"])
+
+    # --- aggregated hierarchical SMC, eq. 28-33 ------------------------------------------
+    # First layer: S_alpha = w_alpha + K_alpha alpha (eq. 29), S_v = v - v_ref + K_i z
+    # (eq. 30 plus a small speed integral z' = v - v_ref against pitch bias).
+    # Second layer S1 = r1 S_alpha + r2 S_v (eq. 31). Differentiating (eq. 32 swaps r1/r2):
+    #   S1' = r1 (f21 + g21 C + K_a w_a) + r2 (f22 + g22 C - v_ref' + K_i (v - v_ref))
+    # with f21 = A43 sin(alpha), g21 = B4, f22 = A23 sin(alpha), g22 = B2. Choosing
+    # S1' = -K_s1 sat(S1/phi) - K_s2 S1 gives C_theta below; the whole bracket is divided by
+    # (r1 g21 + r2 g22) (eq. 33 leaves r1 phi2' - K sgn - K S1 outside it).
+    # A22 v is not fed forward: the servo's velocity loop already cancels the friction.
+    # Sliding dynamics (on S1 = 0) are stable for K_alpha > 0 and
+    # 0 < r2/r1 < -B4/B2 (see tests/controllers/test_balance_smc.py).
+    xb, rb, zb, g_b = sym("x", 3), sym("ref", 2), sym("z"), sym("gains", 8)
+    k_a, r1, r2, ks1, ks2, phi, ki, zmax = (g_b[i] for i in range(8))
+    al, wa, vv = xb[0], xb[1], xb[2]
+    ev = vv - rb[0]
+    s_a = wa + k_a * al
+    s_v = ev + ki * zb
+    s1 = r1 * s_a + r2 * s_v
+    f21, f22 = m.A43 * ca.sin(al), m.A23 * ca.sin(al)
+    c_theta = -(r1 * (f21 + k_a * wa) + r2 * (f22 - rb[1] + ki * ev) + ks1 * sat(s1 / phi)
+                + ks2 * s1) / (r1 * m.B4 + r2 * m.B2)
+    z_next = clamp(zb + T * ev, -zmax, zmax)
+    f["balance_smc"] = ca.Function("balance_smc", [xb, rb, zb, g_b], [c_theta, z_next, s1],
+                                   ["x", "ref", "z", "gains"], ["c_theta", "z_next", "s"])
+
+    # --- sliding-mode yaw-rate control, eq. 23-27 ----------------------------------------
+    # Yaw model w' = A66 w + B6 C_y (eq. 9, the paper's R b / G_alpha); f23 = A66 w is not
+    # fed forward, for the same reason as A22.
+    wy, ry, g_y = sym("w"), sym("ref", 2), sym("gains", 3)
+    s_eta = wy - ry[0]  # eq. 23
+    c_y = (ry[1] - g_y[0] * sat(s_eta / g_y[2]) - g_y[1] * s_eta) / m.B6  # eq. 25
+    f["yaw_smc"] = ca.Function("yaw_smc", [wy, ry, g_y], [c_y, s_eta], ["w", "ref", "gains"],
+                               ["c_y", "s"])
+
+    # --- torque-to-speed conversion, eq. 10-15 -------------------------------------------
+    # tau_R = (C_theta + C_y)/2, tau_L = (C_theta - C_y)/2 (eq. 10-11). Eq. 14-15 integrate
+    # tau/J into the velocity command; J is the effective inertia of each mode (common and
+    # differential, see ReducedModel.j_common / j_differential), not the wheel's own.
+    c, w_prev = sym("c", 2), sym("w_prev", 2)
+    a_c, a_d = c[0] / (2 * J_c), c[1] / (2 * J_d)
+    w_cmd = ca.vertcat(clamp(w_prev[0] + T * (a_c - a_d), -u.vel_limit, u.vel_limit),
+                       clamp(w_prev[1] + T * (a_c + a_d), -u.vel_limit, u.vel_limit))
+    goal = ca.vertcat(ca.floor(u.wheel_units(w_cmd[0], 0) + 0.5),
+                      ca.floor(u.wheel_units(w_cmd[1], 1) + 0.5))
+    f["torque_to_speed"] = ca.Function("torque_to_speed", [c, w_prev], [w_cmd, goal],
+                                       ["c", "w_prev"], ["w_cmd", "goal"])
+
+    # --- knee levelling (our law; the paper names only the goal) -------------------------
+    # Roll = atan((z_L - z_R) / 2b) with z = ground + leg length. A PI law on roll, written
+    # as an integrator of the leg-length difference: dl' = -2b (k_roll roll + k_rate roll'),
+    # so a ground ramp h' leaves roll ~ h' / (2 b k_roll). Both legs move symmetrically
+    # about the commanded height; dl is clamped (anti-windup) to what the knees can reach.
+    at, dl, height, g_k = sym("att", 4), sym("dl"), sym("height"), sym("gains", 3)
+    dl_next = clamp(dl - 2 * b * T * (g_k[0] * at[2] + g_k[1] * at[3]), -g_k[2], g_k[2])
+    l_l, l_r = leg.nominal + height + dl_next / 2, leg.nominal + height - dl_next / 2
+    kn = ca.vertcat(clamp(leg.angle(l_l), leg.q_min, leg.q_max),
+                    clamp(leg.angle(l_r), leg.q_min, leg.q_max))
+    kgoal = ca.floor(u.knee_ticks(kn) + 0.5)
+    f["knee_level"] = ca.Function("knee_level", [at, dl, height, g_k], [dl_next, kn, kgoal],
+                                  ["att", "dl", "height", "gains"], ["dl_next", "knee", "goal"])
+
+    # --- LQR baseline (same nominal model, same conversion) ------------------------------
+    K, k_yaw = lqr_gains(robot, m)
+    xl, rl, wl, zl = sym("x", 3), sym("ref", 2), sym("w"), sym("z")
+    evl = xl[2] - rl[0]
+    c_l = ca.vertcat(-(K[0] * xl[0] + K[1] * xl[1] + K[2] * evl + K[3] * zl),
+                     -k_yaw * (wl - rl[1]))
+    zl_next = clamp(zl + T * evl, -robot["z_max"], robot["z_max"])
+    f["lqr"] = ca.Function("lqr", [xl, rl, wl, zl], [c_l, zl_next], ["x", "ref", "w", "z"],
+                           ["c", "z_next"])
+
+    f["control_step"] = _control_step(robot, f)
+    return f
+
+
+def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
+    """One period of Fig. 2: measure -> odometry -> (reference + motion command | setpoint)
+    -> balance/speed + yaw (SMC or LQR) -> torque-to-speed -> knee levelling."""
+    sym = ca.SX.sym
+    T = 1.0 / robot["control_rate_hz"]
+    names = [p.name for p in robot.tunables()]
+    sens, st, ref, cmd = sym("sensors", len(SENSORS)), sym("state", len(STATE)), sym(
+        "ref", len(REF)), sym("cmd", len(CMD))
+    par = sym("params", len(names))
+
+    def P(name: str) -> ca.SX:
+        return par[names.index(name)]
+
+    def G(section: str) -> ca.SX:
+        return ca.vertcat(*[P(n) for n in gains(robot, section)])
+
+    S = {n: sens[i] for i, n in enumerate(SENSORS)}
+    X = {n: st[i] for i, n in enumerate(STATE)}
+    Rf = {n: ref[i] for i, n in enumerate(REF)}
+    Cm = {n: cmd[i] for i, n in enumerate(CMD)}
+    reset = Cm["reset"]
+
+    att, wrel, dphi, knee = f["measure"](
+        ca.vertcat(*[S[n] for n in SENSORS[:5]]), ca.vertcat(S["wheel_vel_l"], S["wheel_vel_r"]),
+        ca.vertcat(S["wheel_dticks_l"], S["wheel_dticks_r"]),
+        ca.vertcat(S["knee_ticks_l"], S["knee_ticks_r"]))
+    pitch, prate = att[0], att[1]
+    dpitch = ca.if_else(reset > 0.5, 0, pitch - X["pitch_prev"])
+    pose = ca.vertcat(X["x"], X["y"], X["theta"])
+    pose_n, v, wy = f["odometry"](pose, dphi, dpitch, wrel, prate)
+
+    qr = f["reference"](ca.vertcat(Rf["x_r"], Rf["y_r"], Rf["theta_r"]),
+                        ca.vertcat(Rf["v_r"], Rf["w_r"]), Rf["dt"])
+    mur = ca.vertcat(Rf["v_r"], Rf["w_r"])
+    lim = ca.vertcat(P("max_speed"), P("max_yaw_rate"))
+    mu, e, lyap = f["motion_command"](pose_n, qr, mur, G("motion"), lim)
+    track = Cm["track"] > 0.5
+    v_target = ca.if_else(track, mu[0], clamp(Cm["v_sp"], -lim[0], lim[0]))
+    w_target = ca.if_else(track, mu[1], clamp(Cm["w_sp"], -lim[1], lim[1]))
+    # Rate-limit the references so that their backward-difference derivatives (the
+    # phi2'' of eq. 32 and phi3' of eq. 24) stay bounded.
+    dv_max, dw_max = P("max_accel") * T, P("max_yaw_accel") * T
+    v_prev = ca.if_else(reset > 0.5, v, X["v_ref_prev"])
+    w_prev_ref = ca.if_else(reset > 0.5, wy, X["w_ref_prev"])
+    v_ref = v_prev + clamp(v_target - v_prev, -dv_max, dv_max)
+    w_ref = w_prev_ref + clamp(w_target - w_prev_ref, -dw_max, dw_max)
+    v_ref_dot, w_ref_dot = (v_ref - v_prev) / T, (w_ref - w_prev_ref) / T
+
+    z = ca.if_else(reset > 0.5, 0, X["z"])
+    xb = ca.vertcat(pitch, prate, v)
+    c_th, z_smc, s1 = f["balance_smc"](xb, ca.vertcat(v_ref, v_ref_dot), z, G("balance"))
+    c_y, s_eta = f["yaw_smc"](wy, ca.vertcat(w_ref, w_ref_dot), G("yaw"))
+    c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z)
+    use_lqr = P("controller") > 0.5
+    c = ca.vertcat(ca.if_else(use_lqr, c_lqr[0], c_th), ca.if_else(use_lqr, c_lqr[1], c_y))
+    z_next = ca.if_else(use_lqr, z_lqr, z_smc)
+
+    # After a reset (start, re-arm) the velocity integrator of eq. 14-15 starts from the
+    # wheels' measured speed, so the first command is continuous.
+    w_prev = ca.if_else(reset > 0.5, wrel, ca.vertcat(X["w_prev_l"], X["w_prev_r"]))
+    w_cmd, goal = f["torque_to_speed"](c, w_prev)
+    dl_next, _, kgoal = f["knee_level"](att, X["dl"], Cm["knee_height"], G("knee"))
+
+    state_next = ca.vertcat(pose_n, z_next, w_cmd, dl_next, pitch, v_ref, w_ref)
+    telem = ca.vertcat(pitch, prate, att[2], att[3], v, wy, pose_n, qr, v_ref, w_ref, e,
+                       c, knee, s1, s_eta, lyap)
+    assert state_next.numel() == len(STATE) and telem.numel() == len(TELEMETRY)
+    return ca.Function(
+        "control_step", [sens, st, ref, cmd, par], [ca.vertcat(goal, kgoal), state_next, telem],
+        ["sensors", "state", "ref", "cmd", "params"], ["goal", "state_next", "telemetry"])
+
+
+def default_params(robot: Robot) -> np.ndarray:
+    """The tunable parameter vector in robot.tunables() order (control_step's ``params``)."""
+    return np.array([p.value for p in robot.tunables()], float)
+
+
