@@ -342,6 +342,11 @@ class Servo:
         return self.get(A.OPERATING_MODE)
 
     @property
+    def return_delay_time(self) -> int:
+        """2 us units."""
+        return self.get(A.RETURN_DELAY_TIME)
+
+    @property
     def torque_enabled(self) -> bool:
         return bool(self.get(A.TORQUE_ENABLE))
 
