@@ -1,0 +1,225 @@
+"""The host's protocol codec, built from the same model as the firmware's C codec.
+
+    from host import protocol as P
+    frame = P.encode(P.SetpointMsg(v=0.2, w=0.0, knee_height=0.0), seq=7)   # bytes on the wire
+    dec = P.Decoder()
+    for f in dec.feed(data):          # any chunking; garbage, truncation, bit flips survived
+        f.seq, f.msg                  # f.msg is a *Msg dataclass (TelemetryMsg, AckMsg, ...)
+    dec.stats                         # frames, crc_errors, oversized, malformed, unknown_id
+
+Layouts (message classes, enums, ids, CRC_EXTRA) come from codegen/protocol.toml via
+codegen.protocol.emit_py; only the framing (COBS, CRC, delimiter) is written here, and it
+mirrors the C template byte for byte (tests/protocol check both against golden frames).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from codegen import protocol as _spec
+from codegen.protocol import emit_py as _emit_py
+from codegen.protocol.model import crc16
+
+SPEC = _spec.load()
+_gen = _emit_py.load_module(SPEC, "host._balbot_proto")
+
+PROTOCOL_VERSION: int = _gen.PROTOCOL_VERSION
+SPEC_HASH: int = _gen.SPEC_HASH
+MAX_RAW: int = _gen.MAX_RAW
+MAX_FRAME: int = _gen.MAX_FRAME
+MESSAGES: dict[int, type] = _gen.MESSAGES
+BY_NAME: dict[str, type] = {cls.NAME: cls for cls in MESSAGES.values()}
+ENUMS: dict[str, type] = {e.name: getattr(_gen, e.class_name) for e in SPEC.enums.values()}
+
+# Re-export the generated classes (HelloMsg, TelemetryMsg, Mode, Fault, NackCode, ...).
+globals().update({cls.__name__: cls for cls in MESSAGES.values()})
+globals().update({cls.__name__: cls for cls in ENUMS.values()})
+Mode = ENUMS["mode"]
+Fault = ENUMS["fault"]
+NackCode = ENUMS["nack_code"]
+
+__all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MESSAGES", "BY_NAME",
+           "ENUMS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
+           "encode", "encode_payload", "decode_raw", "cobs_encode", "cobs_decode", "crc16",
+           "frame_crc", "fault_names", "enum_name", "to_dict", "FrameError",
+           *(cls.__name__ for cls in MESSAGES.values())]
+
+
+class FrameError(ValueError):
+    """A raw frame that is not a valid message; ``kind`` names the counter it bumps."""
+
+    def __init__(self, kind: str, message: str, msg_id: int | None = None) -> None:
+        super().__init__(message)
+        self.kind, self.msg_id = kind, msg_id
+
+
+# --- framing ------------------------------------------------------------------------------
+
+def cobs_encode(data: bytes) -> bytes:
+    """COBS without the delimiter; the same block splitting as the C encoder."""
+    out = bytearray(b"\x00")
+    code_at, code = 0, 1
+    for b in data:
+        if b == 0:
+            out[code_at] = code
+            code_at, code = len(out), 1
+            out.append(0)
+        else:
+            out.append(b)
+            code += 1
+            if code == 0xFF:
+                out[code_at] = code
+                code_at, code = len(out), 1
+                out.append(0)
+    out[code_at] = code
+    return bytes(out)
+
+
+def cobs_decode(data: bytes) -> bytes:
+    """Inverse of :func:`cobs_encode`; raises FrameError("malformed") on bad input."""
+    out = bytearray()
+    i, n = 0, len(data)
+    while i < n:
+        code = data[i]
+        if code == 0:
+            raise FrameError("malformed", "zero byte inside a COBS frame")
+        end = i + code
+        if end > n:
+            raise FrameError("malformed", "COBS block runs past the end of the frame")
+        out += data[i + 1:end]
+        i = end
+        if code != 0xFF and i < n:
+            out.append(0)
+    return bytes(out)
+
+
+def frame_crc(msg_id: int, seq: int, payload: bytes, extra: int) -> int:
+    return crc16(bytes((extra,)), crc16(bytes((msg_id, seq)) + payload))
+
+
+def encode_payload(msg_id: int, seq: int, payload: bytes) -> bytes:
+    """Frame a raw payload of message ``msg_id`` (COBS + delimiter)."""
+    cls = MESSAGES[msg_id]
+    if len(payload) != cls.LENGTH:
+        raise ValueError(f"{cls.NAME}: payload is {len(payload)} bytes, expected {cls.LENGTH}")
+    crc = frame_crc(msg_id, seq & 0xFF, payload, cls.CRC_EXTRA)
+    raw = bytes((msg_id, seq & 0xFF)) + payload + crc.to_bytes(2, "little")
+    return cobs_encode(raw) + b"\x00"
+
+
+def encode(msg: Any, seq: int) -> bytes:
+    """Wire bytes of one message (a *Msg instance) with sequence number ``seq``."""
+    return encode_payload(msg.ID, seq, msg.pack())
+
+
+@dataclass(frozen=True)
+class Frame:
+    seq: int
+    msg: Any
+
+    @property
+    def name(self) -> str:
+        return self.msg.NAME
+
+
+def decode_raw(raw: bytes) -> Frame:
+    """Validate one COBS-decoded frame (id, seq, payload, crc) -> Frame, or FrameError."""
+    if len(raw) < 4:
+        raise FrameError("malformed", f"frame of {len(raw)} bytes is shorter than 4")
+    msg_id, seq = raw[0], raw[1]
+    cls = MESSAGES.get(msg_id)
+    if cls is None:
+        raise FrameError("unknown_id", f"unknown message id {msg_id}", msg_id)
+    payload = raw[2:-2]
+    if len(payload) != cls.LENGTH:
+        raise FrameError("malformed", f"{cls.NAME}: payload {len(payload)} bytes, expected "
+                         f"{cls.LENGTH}", msg_id)
+    if int.from_bytes(raw[-2:], "little") != frame_crc(msg_id, seq, payload, cls.CRC_EXTRA):
+        raise FrameError("crc_errors", f"{cls.NAME}: CRC mismatch", msg_id)
+    return Frame(seq, cls.unpack(payload))
+
+
+@dataclass
+class DecoderStats:
+    frames: int = 0
+    crc_errors: int = 0
+    oversized: int = 0
+    malformed: int = 0
+    unknown_id: int = 0
+    # Ids of frames rejected for CRC or length: a different spec's hello_reply shows here.
+    rejected_ids: dict[int, int] = field(default_factory=dict)
+
+    @property
+    def dropped(self) -> int:
+        return self.crc_errors + self.oversized + self.malformed + self.unknown_id
+
+
+class Decoder:
+    """Stream decoder: feed any chunks, get validated frames. Memory is bounded: bytes
+    beyond the largest possible frame are discarded (and counted once) until the next 0x00."""
+
+    def __init__(self, on_error: Callable[[FrameError], None] | None = None) -> None:
+        self._buf = bytearray()
+        self._overflow = False
+        self.stats = DecoderStats()
+        self._on_error = on_error
+
+    def feed(self, data: bytes) -> list[Frame]:
+        frames: list[Frame] = []
+        start = 0
+        while True:
+            end = data.find(b"\x00", start)
+            if end < 0:
+                self._append(data[start:])
+                return frames
+            self._append(data[start:end])
+            chunk, overflow = bytes(self._buf), self._overflow
+            self._buf.clear()
+            self._overflow = False
+            start = end + 1
+            if overflow:
+                self._error(FrameError("oversized", "frame longer than any message"))
+            elif chunk:    # empty: a bare delimiter (flush), not an error
+                try:
+                    frame = decode_raw(cobs_decode(chunk))
+                except FrameError as exc:
+                    self._error(exc)
+                else:
+                    self.stats.frames += 1
+                    frames.append(frame)
+
+    def _append(self, data: bytes) -> None:
+        if self._overflow:
+            return
+        self._buf += data
+        if len(self._buf) > MAX_FRAME - 1:   # longest COBS frame without its delimiter
+            self._buf.clear()
+            self._overflow = True
+
+    def _error(self, exc: FrameError) -> None:
+        setattr(self.stats, exc.kind, getattr(self.stats, exc.kind) + 1)
+        if exc.msg_id is not None and exc.kind in ("crc_errors", "malformed"):
+            self.stats.rejected_ids[exc.msg_id] = self.stats.rejected_ids.get(exc.msg_id, 0) + 1
+        if self._on_error:
+            self._on_error(exc)
+
+
+# --- presentation ------------------------------------------------------------------------
+
+def enum_name(enum: str, value: int) -> str:
+    """``enum_name("mode", 1) -> "balance"``; unknown values as ``"?(7)"``."""
+    ev = SPEC.enums[enum].by_value(value)
+    return ev.name if ev else f"?({value})"
+
+
+def fault_names(bits: int) -> list[str]:
+    """``fault_names(0x3) -> ["tilt", "host_timeout"]``; unknown bits as hex."""
+    names = [v.name for v in SPEC.enums["fault"].values if bits & v.value]
+    rest = bits & ~sum(v.value for v in SPEC.enums["fault"].values)
+    return names + ([f"0x{rest:x}"] if rest else [])
+
+
+def to_dict(msg: Any) -> dict[str, Any]:
+    return {name: getattr(msg, name) for name in msg.FIELDS}
