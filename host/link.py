@@ -2,7 +2,7 @@
 
     from host.link import Robot
     with Robot.connect("/dev/ttyACM0") as robot:     # any pyserial URL: socket://, loop://, pty
-        print(robot.info)                             # HelloReply: versions, mode, faults
+        print(robot.info)                             # HelloReplyMsg: versions, mode, faults
         robot.set_mode("balance")                     # waits for ack; nack -> CommandRefused
         robot.send_setpoint(0.2, 0.0)                 # fire and forget (also a heartbeat)
         tel = robot.read_telemetry(timeout=0.5)       # dict or None
@@ -10,20 +10,43 @@
         robot.param_set("k_alpha", 4.0)               # bounds checked here, then on the robot
 
 A background thread reads the port and sorts frames: telemetry into a queue (bounded; an
-overflow is counted, never silent), replies (ack/nack/param_value/hello_reply) to the
-waiting call, log messages to ``robot.logs``. Every send is thread-safe.
+overflow is counted in ``stats``, never silent), replies (ack/nack/param_value/hello_reply)
+to the waiting call, log messages to ``robot.logs``. Every send is thread-safe.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import difflib
+import errno
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["Robot", "PortInfo", "ParamInfo", "LinkStats", "list_ports", "OPENCR_VID_PID"]
+import serial
+import serial.tools.list_ports
 
-OPENCR_VID_PID = (0x0483, 0x5740)   # ROBOTIS OpenCR (STM32 CDC)
+from host import protocol as P
+from host.errors import BalbotError, NoAnswerError, ParamError, PortError, SpecMismatchError
+
+__all__ = ["Robot", "PortInfo", "ParamInfo", "LinkStats", "CommandRefused", "list_ports",
+           "open_port", "default_port", "OPENCR_VID_PID", "DEFAULT_BAUD"]
+
+OPENCR_VID_PID = (0x0483, 0x5740)   # ROBOTIS OpenCR (STM32 USB CDC)
 DEFAULT_BAUD = 115200               # USB CDC ignores it, but never 1200: that resets OpenCR
+TELEMETRY_QUEUE = 20000             # frames (~6 min at 50 Hz) before overflow is counted
+_HELLO_RETRY_S = 0.25
+
+
+class CommandRefused(BalbotError):
+    """The robot answered a command with nack; ``code`` is the nack_code name."""
+
+    def __init__(self, message: str, code: str = "", reason: str = "") -> None:
+        super().__init__(message)
+        self.code, self.reason = code, reason
 
 
 @dataclass(frozen=True)
@@ -40,25 +63,74 @@ class PortInfo:
 class ParamInfo:
     id: int
     name: str
-    value: float
+    value: float      # nan when only known from the host's robot description
     min: float
     max: float
 
 
 @dataclass
 class LinkStats:
+    rx_bytes: int = 0
     rx_frames: int = 0          # valid frames received
     seq_gaps: int = 0           # frames missing according to the robot's sequence numbers
     crc_errors: int = 0
-    malformed: int = 0          # bad COBS, short, wrong length for its id, unknown id
+    malformed: int = 0          # bad COBS, short, wrong length for its id
+    unknown_id: int = 0
     oversized: int = 0
-    telemetry_overflow: int = 0  # telemetry frames dropped because nobody read the queue
+    telemetry_overflow: int = 0  # telemetry dropped because nobody read the queue
     tx_frames: int = 0
 
 
 def list_ports() -> list[PortInfo]:
     """Serial ports on this machine (serial.tools.list_ports), OpenCR boards marked."""
-    raise NotImplementedError
+    out = []
+    for p in sorted(serial.tools.list_ports.comports(), key=lambda p: p.device):
+        out.append(PortInfo(p.device, p.description or "", p.vid, p.pid, p.serial_number,
+                            (p.vid, p.pid) == OPENCR_VID_PID))
+    return out
+
+
+def default_port(port: str | None) -> str:
+    """``port`` if given, else the one OpenCR board plugged in (PortError otherwise)."""
+    if port:
+        return port
+    boards = [p.device for p in list_ports() if p.is_opencr]
+    if len(boards) == 1:
+        return boards[0]
+    if not boards:
+        raise PortError("no --port given and no OpenCR board (USB 0483:5740) found; "
+                        "`balbot ports` lists the serial ports")
+    raise PortError(f"no --port given and {len(boards)} OpenCR boards found "
+                    f"({', '.join(boards)}): pick one with --port")
+
+
+def open_port(port: str, baudrate: int = DEFAULT_BAUD, timeout: float = 0.05) -> Any:
+    """Open any pyserial URL, turning OS errors into PortError a person can act on."""
+    if baudrate == 1200:
+        raise PortError("refusing to open at 1200 baud: that resets an OpenCR into its "
+                        "bootloader")
+    try:
+        return serial.serial_for_url(port, baudrate=baudrate, timeout=timeout,
+                                     write_timeout=2.0, exclusive=True)
+    except ValueError as exc:           # unknown URL scheme, bad settings
+        raise PortError(f"cannot open {port}: {exc}") from None
+    except serial.SerialException as exc:
+        raise PortError(_port_error_text(port, exc)) from None
+
+
+def _port_error_text(port: str, exc: serial.SerialException) -> str:
+    code = getattr(exc, "errno", None)
+    text = str(exc)
+    if code in (errno.ENOENT, errno.ENODEV, errno.ENXIO) or "No such file" in text:
+        return (f"no such port {port}: is the robot plugged in? `balbot ports` lists the "
+                "serial ports")
+    if code in (errno.EACCES, errno.EPERM) or "Permission denied" in text:
+        return (f"permission denied on {port}: add yourself to the dialout group "
+                "(sudo usermod -aG dialout $USER), then log out and in again")
+    if code in (errno.EBUSY, errno.EAGAIN) or "exclusively lock" in text:
+        return (f"{port} is busy: another program has it open (another balbot, the "
+                "Arduino serial monitor, ModemManager?)")
+    return f"cannot open {port}: {text}"
 
 
 class Robot:
@@ -66,20 +138,53 @@ class Robot:
 
     def __init__(self, ser: Any, *, name: str = "") -> None:
         """Wrap an already-open pyserial-like object (tests); prefer :meth:`connect`."""
-        raise NotImplementedError
+        self._ser = ser
+        self.name = name or str(getattr(ser, "port", "") or "robot")
+        self._decoder = P.Decoder()
+        self._stats = LinkStats()
+        self._tx_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._seq = 0
+        self._last_rx_seq: int | None = None
+        self._replies: deque[P.Frame] = deque(maxlen=512)
+        self._telemetry: deque[dict[str, Any]] = deque()
+        self.logs: deque[tuple[float, str, str]] = deque(maxlen=1000)
+        self.on_log: Callable[[str, str], None] | None = None
+        self._info: Any = None
+        self._params: dict[str, ParamInfo] = {}
+        self._reader_error: BaseException | None = None
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._read_loop, name=f"balbot-rx {self.name}",
+                                        daemon=True)
+        self._thread.start()
 
     @classmethod
-    def connect(cls, port: str, timeout: float = 2.0, *, check_spec: bool = True) -> Robot:
+    def connect(cls, port: str, timeout: float = 2.0, *, check_spec: bool = True,
+                baudrate: int = DEFAULT_BAUD) -> Robot:
         """Open ``port`` and handshake (hello -> hello_reply).
 
         Raises PortError (no such port / busy / permission: dialout hint), NoAnswerError
         ("is the firmware flashed?"), SpecMismatchError (names both versions and hashes).
+        With ``check_spec=False`` a mismatching robot is accepted (``info`` still tells).
         """
-        raise NotImplementedError
+        robot = cls(open_port(port, baudrate), name=port)
+        try:
+            robot.handshake(timeout, check_spec=check_spec)
+        except BaseException:
+            robot.close()
+            raise
+        return robot
 
     def close(self) -> None:
         """Stop the reader thread and close the port (idempotent)."""
-        raise NotImplementedError
+        if self._closed.is_set():
+            return
+        self._closed.set()
+        self._thread.join(timeout=1.0)
+        try:
+            self._ser.close()
+        except Exception:  # noqa: BLE001 - closing a vanished port must not mask the cause
+            pass
 
     def __enter__(self) -> Robot:
         return self
@@ -92,54 +197,284 @@ class Robot:
     def info(self) -> Any:
         """The hello_reply (protocol_version, spec_hash, robot_digest, firmware_version,
         control_rate_hz, param_count, mode, faults)."""
-        raise NotImplementedError
+        return self._info
 
     @property
     def stats(self) -> LinkStats:
-        """Counters of this session (sequence gaps, CRC errors, ...)."""
-        raise NotImplementedError
+        """Counters of this session (sequence gaps, CRC errors, ...), a snapshot."""
+        with self._cond:
+            s = self._decoder.stats
+            self._stats.crc_errors, self._stats.malformed = s.crc_errors, s.malformed
+            self._stats.unknown_id, self._stats.oversized = s.unknown_id, s.oversized
+            return LinkStats(**vars(self._stats))
+
+    def handshake(self, timeout: float = 2.0, *, check_spec: bool = True) -> Any:
+        """hello -> hello_reply (resent every 0.25 s until ``timeout``); returns the reply."""
+        self._write(b"\x00")    # a bare delimiter flushes whatever half frame the robot holds
+        deadline = time.monotonic() + timeout
+        hello = P.HelloMsg(protocol_version=P.PROTOCOL_VERSION, spec_hash=P.SPEC_HASH)
+        reply = None
+        while reply is None and time.monotonic() < deadline:
+            self._send(hello)
+            wait = min(_HELLO_RETRY_S, max(0.0, deadline - time.monotonic()))
+            reply = self._wait_reply(lambda f: f.name == "hello_reply", wait)
+        if reply is None:
+            raise self._no_answer(timeout)
+        info = reply.msg
+        self._info = info
+        if check_spec and (info.protocol_version != P.PROTOCOL_VERSION
+                           or info.spec_hash != P.SPEC_HASH):
+            raise SpecMismatchError(
+                f"{self.name}: the robot runs protocol v{info.protocol_version} spec "
+                f"0x{info.spec_hash:08x}, this host v{P.PROTOCOL_VERSION} spec "
+                f"0x{P.SPEC_HASH:08x}: flash firmware built from this checkout (balbot flash) "
+                "or use the host that matches the robot")
+        return info
+
+    def _no_answer(self, timeout: float) -> BalbotError:
+        self._check_reader()
+        stats = self._decoder.stats
+        hello_reply_id = P.BY_NAME["hello_reply"].ID
+        if stats.rejected_ids.get(hello_reply_id):
+            return SpecMismatchError(
+                f"{self.name}: the robot answered with a hello_reply this host cannot decode "
+                f"(CRC/length differ): it runs a different protocol spec; this host is "
+                f"v{P.PROTOCOL_VERSION} spec 0x{P.SPEC_HASH:08x}. Flash firmware built from "
+                "this checkout (balbot flash)")
+        if self._stats.rx_bytes:
+            return NoAnswerError(
+                f"{self.name} sent {self._stats.rx_bytes} bytes but no balbot hello_reply "
+                f"within {timeout:g} s ({stats.dropped} bad frames): is this the robot, and "
+                "is the balbot firmware flashed?")
+        return NoAnswerError(
+            f"no answer from {self.name} within {timeout:g} s: is the balbot firmware "
+            "flashed (balbot flash) and the board powered?")
 
     # --- commands --------------------------------------------------------------------------
-    def send_setpoint(self, v: float, w: float, knee_height: float = 0.0) -> None:
-        """Teleop command: v m/s, w rad/s, knee_height m (offset). No reply is awaited."""
-        raise NotImplementedError
+    def send_setpoint(self, v: float, w: float, knee_height: float = 0.0) -> int:
+        """Teleop command: v m/s, w rad/s, knee_height m (offset). Returns the frame's seq;
+        no reply is awaited (the robot clamps to max_speed / max_yaw_rate)."""
+        return self._send(P.SetpointMsg(v=float(v), w=float(w), knee_height=float(knee_height)))
 
-    def send_heartbeat(self) -> None:
+    def send_heartbeat(self) -> int:
         """Keep the host timeout away while not sending setpoints."""
-        raise NotImplementedError
+        ms = int(time.monotonic() * 1000) & 0xFFFFFFFF
+        return self._send(P.HeartbeatMsg(host_time_ms=ms))
 
     def send_traj_point(self, t_ms: int, x: float, y: float, theta: float, v: float,
-                        w: float) -> None:
+                        w: float) -> int:
         """One reference point for mode ``track``, stamped in robot time (ms)."""
-        raise NotImplementedError
+        return self._send(P.TrajPointMsg(t_ms=int(t_ms) & 0xFFFFFFFF, x=float(x), y=float(y),
+                                         theta=float(theta), v=float(v), w=float(w)))
 
-    def set_mode(self, name: str, timeout: float = 1.0) -> None:
-        """Request mode ``idle|balance|teleop|track|onboard``; waits for ack.
-
-        Raises ValueError for an unknown name, CommandRefused on nack, NoAnswerError."""
-        raise NotImplementedError
+    def set_mode(self, name: str, controller: str = "smc", timeout: float = 1.0) -> None:
+        """Request mode ``idle|balance|teleop|track|onboard`` (controller ``smc|lqr``);
+        waits for ack. Raises ValueError for an unknown name, CommandRefused on nack,
+        NoAnswerError when the robot does not answer."""
+        mode = _enum_value("mode", name)
+        ctrl = _enum_value("controller", controller)
+        seq = self._send(P.ModeMsg(mode=mode, controller=ctrl))
+        self._await_ack(P.ModeMsg.ID, seq, timeout, f"mode {name}")
 
     # --- parameters --------------------------------------------------------------------
     def param_list(self, timeout: float = 2.0) -> list[ParamInfo]:
-        """Every live parameter with value and bounds, in id order."""
-        raise NotImplementedError
+        """Every live parameter with value and bounds, in id order (also cached for the
+        bound checks of :meth:`param_set`)."""
+        self._send(P.ParamListMsg(start=0))
+        got: dict[int, ParamInfo] = {}
+        count: int | None = None
+        deadline = time.monotonic() + timeout
+        while count is None or len(got) < count:
+            left = deadline - time.monotonic()
+            frame = self._wait_reply(lambda f: f.name == "param_value", left) if left > 0 else None
+            if frame is None:
+                break
+            pv = frame.msg
+            count = pv.count
+            got[pv.id] = _param_info(pv)
+        if count is None:
+            raise NoAnswerError(f"{self.name}: no answer to param_list within {timeout:g} s")
+        for pid in range(count):         # paced replies may still be lost: ask one by one
+            if pid not in got:
+                got[pid] = self._param_get_id(pid, timeout / 2)
+        params = [got[i] for i in range(count)]
+        self._params = {p.name: p for p in params}
+        return params
 
     def param_get(self, name: str, timeout: float = 1.0) -> ParamInfo:
-        raise NotImplementedError
+        """Current value and bounds of one parameter."""
+        return self._param_get_id(self._lookup(name).id, timeout)
 
     def param_set(self, name: str, value: float, timeout: float = 1.0) -> ParamInfo:
-        """Check bounds (ParamError), send, wait for ack + param_value; nack -> ParamError
-        with the robot's reason (the value is then unchanged). Returns the new value."""
-        raise NotImplementedError
+        """Check bounds (ParamError), send, wait for ack (nack -> ParamError with the
+        robot's reason; the value is then unchanged) and return the value now live."""
+        p = self._lookup(name)
+        value = float(value)
+        if not math.isfinite(value) or not p.min <= value <= p.max:
+            raise ParamError(f"{name} = {value:g} is outside its bounds [{p.min:g}, {p.max:g}]")
+        seq = self._send(P.ParamSetMsg(id=p.id, value=value))
+        try:
+            self._await_ack(P.ParamSetMsg.ID, seq, timeout, f"param_set {name}")
+        except CommandRefused as exc:
+            raise ParamError(f"the robot refused {name} = {value:g}: {exc.code}: {exc.reason} "
+                             "(value unchanged)") from None
+        return self._param_get_id(p.id, timeout)
+
+    def _param_get_id(self, pid: int, timeout: float) -> ParamInfo:
+        seq = self._send(P.ParamGetMsg(id=pid))
+        frame = self._wait_reply(
+            lambda f: (f.name == "param_value" and f.msg.id == pid)
+            or (f.name == "nack" and f.msg.msg_id == P.ParamGetMsg.ID and f.msg.seq == seq),
+            timeout)
+        if frame is None:
+            raise NoAnswerError(f"{self.name}: no answer to param_get {pid} within "
+                                f"{timeout:g} s")
+        if frame.name == "nack":
+            raise ParamError(f"the robot refused param_get {pid}: "
+                             f"{P.enum_name('nack_code', frame.msg.code)}: {frame.msg.reason}")
+        info = _param_info(frame.msg)
+        self._params[info.name] = info
+        return info
+
+    def _lookup(self, name: str) -> ParamInfo:
+        """The robot's own table when listed, else the host's robot description (ids are
+        the index in robot.tunables(), the same table the firmware is generated from)."""
+        if name in self._params:
+            return self._params[name]
+        from codegen import robot as robot_description
+        tunables = robot_description.load().tunables()
+        for pid, t in enumerate(tunables):
+            if t.name == name:
+                lo = -math.inf if t.min is None else t.min
+                hi = math.inf if t.max is None else t.max
+                return ParamInfo(pid, name, math.nan, lo, hi)
+        names = list(self._params) or [t.name for t in tunables]
+        close = difflib.get_close_matches(name, names, n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else f"; known: {', '.join(names)}"
+        raise ParamError(f"unknown parameter {name!r}{hint}")
 
     # --- telemetry ---------------------------------------------------------------------
     def read_telemetry(self, timeout: float | None = 0.5) -> dict[str, Any] | None:
-        """Next telemetry frame as a dict (spec fields + ``seq``, ``host_time``), or None
-        on timeout. Frames are delivered in order, none skipped."""
-        raise NotImplementedError
+        """Next telemetry frame as a dict (spec fields + ``seq`` and ``host_time``, the
+        host's monotonic receive time in s), or None on timeout. In order, none skipped."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while not self._telemetry:
+                self._check_reader()
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return None
+                self._cond.wait(left)
+            return self._telemetry.popleft()
 
     def telemetry(self, duration: float | None = None,
                   timeout: float = 1.0) -> Iterator[dict[str, Any]]:
         """Iterate telemetry frames for ``duration`` seconds (None: forever). Raises
         NoAnswerError if the robot falls silent for ``timeout`` seconds."""
-        raise NotImplementedError
+        end = None if duration is None else time.monotonic() + duration
+        while end is None or time.monotonic() < end:
+            tel = self.read_telemetry(timeout)
+            if tel is None:
+                raise NoAnswerError(f"{self.name}: no telemetry for {timeout:g} s")
+            yield tel
+
+    # --- internals -------------------------------------------------------------------------
+    def _send(self, msg: Any) -> int:
+        with self._tx_lock:
+            seq = self._seq
+            self._seq = (seq + 1) & 0xFF
+            self._write(P.encode(msg, seq))
+            self._stats.tx_frames += 1
+        return seq
+
+    def _write(self, data: bytes) -> None:
+        if self._closed.is_set():
+            raise PortError(f"{self.name}: the link is closed")
+        try:
+            self._ser.write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise PortError(f"{self.name}: write failed ({exc}); was the robot unplugged?") \
+                from None
+
+    def _await_ack(self, msg_id: int, seq: int, timeout: float, what: str) -> None:
+        frame = self._wait_reply(
+            lambda f: f.name in ("ack", "nack") and f.msg.msg_id == msg_id and f.msg.seq == seq,
+            timeout)
+        if frame is None:
+            raise NoAnswerError(f"{self.name}: no ack for {what} within {timeout:g} s")
+        if frame.name == "nack":
+            code = P.enum_name("nack_code", frame.msg.code)
+            raise CommandRefused(f"the robot refused {what}: {code}: {frame.msg.reason}",
+                                 code, frame.msg.reason)
+
+    def _wait_reply(self, match: Callable[[P.Frame], bool], timeout: float) -> P.Frame | None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for frame in self._replies:
+                    if match(frame):
+                        self._replies.remove(frame)
+                        return frame
+                self._check_reader()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    def _check_reader(self) -> None:
+        if self._reader_error is not None:
+            raise PortError(f"{self.name}: lost the port ({self._reader_error}); was the "
+                            "robot unplugged?")
+
+    def _read_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                data = self._ser.read(max(1, getattr(self._ser, "in_waiting", 0) or 0))
+            except Exception as exc:  # noqa: BLE001 - any failure ends the session visibly
+                if not self._closed.is_set():
+                    with self._cond:
+                        self._reader_error = exc
+                        self._cond.notify_all()
+                return
+            if data:
+                self._on_bytes(data)
+
+    def _on_bytes(self, data: bytes) -> None:
+        now = time.monotonic()
+        logs: list[tuple[str, str]] = []
+        with self._cond:
+            self._stats.rx_bytes += len(data)
+            for frame in self._decoder.feed(data):
+                self._stats.rx_frames += 1
+                if self._last_rx_seq is not None:
+                    self._stats.seq_gaps += (frame.seq - self._last_rx_seq - 1) & 0xFF
+                self._last_rx_seq = frame.seq
+                if frame.name == "telemetry":
+                    if len(self._telemetry) >= TELEMETRY_QUEUE:
+                        self._telemetry.popleft()
+                        self._stats.telemetry_overflow += 1
+                    tel = P.to_dict(frame.msg)
+                    tel["seq"], tel["host_time"] = frame.seq, now
+                    self._telemetry.append(tel)
+                elif frame.name == "log":
+                    level = P.enum_name("log_level", frame.msg.level)
+                    self.logs.append((now, level, frame.msg.text))
+                    logs.append((level, frame.msg.text))
+                else:
+                    self._replies.append(frame)
+            self._cond.notify_all()
+        if self.on_log:             # outside the lock: the callback may use the robot
+            for level, text in logs:
+                self.on_log(level, text)
+
+
+def _enum_value(enum: str, name: str) -> int:
+    for v in P.SPEC.enums[enum].values:
+        if v.name == name:
+            return v.value
+    known = ", ".join(v.name for v in P.SPEC.enums[enum].values)
+    raise ValueError(f"unknown {enum} {name!r}; one of: {known}")
+
+
+def _param_info(pv: Any) -> ParamInfo:
+    return ParamInfo(pv.id, pv.name, pv.value, pv.min, pv.max)
