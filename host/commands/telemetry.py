@@ -1,0 +1,103 @@
+"""`balbot telemetry --port P [--record FILE.csv] [--duration S]`: live view of the robot's
+telemetry; with --record every frame is written with its sequence number, and frames lost
+on the way (sequence gaps, CRC errors) are counted and reported at the end."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.live import Live
+from rich.table import Table
+
+from host import protocol as P
+from host.commands.info import add_port_arguments
+from host.link import LinkStats, Robot, default_port
+from host.telemetry_io import CsvRecorder
+
+_VIEW_HZ = 10.0
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("telemetry", help="live telemetry view and CSV recording",
+                              description=__doc__)
+    add_port_arguments(p)
+    p.add_argument("--record", type=Path, default=None, metavar="FILE.csv",
+                   help="write every frame to this CSV (plot it with balbot plot)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--frames", type=int, default=None, metavar="N",
+                   help="stop after N frames")
+    p.add_argument("--quiet", action="store_true", help="no live view, only the summary")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    console = Console(stderr=True)
+    live_view = not args.quiet and console.is_terminal
+    recorder = CsvRecorder(args.record) if args.record else None
+    frames, last = 0, None
+    try:
+        with Robot.connect(default_port(args.port), timeout=args.timeout) as robot:
+            robot.on_log = lambda level, text: console.print(f"[dim]robot {level}:[/] {text}")
+            live = Live(console=console, auto_refresh=False) if live_view else None
+            shown = 0.0
+            try:
+                if live:
+                    live.start()
+                for tel in robot.telemetry(duration=args.duration,
+                                           timeout=max(args.timeout, 1.0)):
+                    frames += 1
+                    last = tel
+                    if recorder:
+                        recorder.write(tel)
+                    if live and tel["host_time"] - shown >= 1.0 / _VIEW_HZ:
+                        shown = tel["host_time"]
+                        live.update(_view(tel, robot.stats, frames), refresh=True)
+                    if args.frames is not None and frames >= args.frames:
+                        break
+            except KeyboardInterrupt:
+                pass
+            finally:
+                if live:
+                    if last:
+                        live.update(_view(last, robot.stats, frames), refresh=True)
+                    live.stop()
+                stats = robot.stats
+    finally:
+        if recorder:
+            recorder.close()
+    _summary(console, frames, stats, args.record)
+    return 0
+
+
+def _view(tel: dict[str, Any], stats: LinkStats, frames: int) -> Table:
+    t = Table("field", "value", "unit", title=f"telemetry seq {tel['seq']}, {frames} frames, "
+              f"{stats.seq_gaps} missing, {stats.crc_errors} CRC errors", min_width=60)
+    units = P.TelemetryMsg.UNITS
+    for name in P.TelemetryMsg.FIELDS:
+        v = tel[name]
+        if name == "mode":
+            text = P.enum_name("mode", v)
+        elif name == "faults":
+            text = ", ".join(P.fault_names(v)) or "none"
+        else:
+            text = f"{v:.4g}" if isinstance(v, float) else str(v)
+        t.add_row(name, text, units.get(name, ""))
+    return t
+
+
+def _summary(console: Console, frames: int, stats: LinkStats, record: Path | None) -> None:
+    lost = stats.seq_gaps
+    bad = stats.crc_errors + stats.malformed + stats.oversized + stats.unknown_id
+    where = f", recorded to {record}" if record else ""
+    style = "yellow" if lost or bad or stats.telemetry_overflow else "green"
+    console.print(f"[{style}]{frames} telemetry frames{where}; {lost} frames missing by "
+                  f"sequence number, {bad} bad frames ({stats.crc_errors} CRC), "
+                  f"{stats.telemetry_overflow} dropped by a full host queue[/]")
+    sys.stderr.flush()
+    time.sleep(0)   # let rich finish writing before the process exits
