@@ -13,7 +13,6 @@ body (what a body-mounted servo measures and commands), forward positive.
 
 from __future__ import annotations
 
-
 import casadi as ca
 import numpy as np
 import scipy.linalg
@@ -88,8 +87,11 @@ def lqr_gains(robot: Robot, m: ReducedModel | None = None) -> tuple[np.ndarray, 
     return K, float(k_yaw)
 
 
-def build_blocks(robot: Robot) -> dict[str, ca.Function]:
-    """All controller blocks plus ``control_step``, as CasADi functions (SX, inlined)."""
+def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Function]:
+    """All controller blocks plus ``control_step``, as CasADi functions (SX, inlined).
+
+    ``quantize=False`` leaves the goal positions/velocities unrounded: only for the
+    linearisation in codegen.stability (rounding has zero derivative)."""
     m = reduced_model(robot)
     u = Units(robot)
     leg = LegGeometry(robot)
@@ -202,8 +204,8 @@ def build_blocks(robot: Robot) -> dict[str, ca.Function]:
     a_c, a_d = c[0] / (2 * J_c), c[1] / (2 * J_d)
     w_cmd = ca.vertcat(clamp(w_prev[0] + T * (a_c - a_d), -u.vel_limit, u.vel_limit),
                        clamp(w_prev[1] + T * (a_c + a_d), -u.vel_limit, u.vel_limit))
-    goal = ca.vertcat(ca.floor(u.wheel_units(w_cmd[0], 0) + 0.5),
-                      ca.floor(u.wheel_units(w_cmd[1], 1) + 0.5))
+    rnd = (lambda v: ca.floor(v + 0.5)) if quantize else (lambda v: v)
+    goal = ca.vertcat(rnd(u.wheel_units(w_cmd[0], 0)), rnd(u.wheel_units(w_cmd[1], 1)))
     f["torque_to_speed"] = ca.Function("torque_to_speed", [c, w_prev], [w_cmd, goal],
                                        ["c", "w_prev"], ["w_cmd", "goal"])
 
@@ -217,7 +219,7 @@ def build_blocks(robot: Robot) -> dict[str, ca.Function]:
     l_l, l_r = leg.nominal + height + dl_next / 2, leg.nominal + height - dl_next / 2
     kn = ca.vertcat(clamp(leg.angle(l_l), leg.q_min, leg.q_max),
                     clamp(leg.angle(l_r), leg.q_min, leg.q_max))
-    kgoal = ca.floor(u.knee_ticks(kn) + 0.5)
+    kgoal = rnd(u.knee_ticks(kn))
     f["knee_level"] = ca.Function("knee_level", [at, dl, height, g_k], [dl_next, kn, kgoal],
                                   ["att", "dl", "height", "gains"], ["dl_next", "knee", "goal"])
 

@@ -88,7 +88,8 @@ class ReducedModel:
 
 def reduced_model(robot: Robot) -> ReducedModel:
     """The nominal reduced model, eq. 1-9, from the robot description (closed form)."""
-    Mb, Mw, R, L = robot["body_mass"], robot["wheel_mass"], robot["wheel_radius"], robot["com_height"]
+    Mb, Mw = robot["body_mass"], robot["wheel_mass"]
+    R, L = robot["wheel_radius"], robot["com_height"]
     b, g = robot["half_track"], robot["gravity"]
     Iyy, Izz = robot["body_iyy"], robot["body_izz"]
     Iwa, Iwd = robot["wheel_iaxle"], robot["wheel_idiam"]

@@ -1,0 +1,134 @@
+"""Offline closed-loop simulation: the plant (hil.plant_model, >= 1 kHz fixed step) against
+the controllers' ``control_step`` at the control rate (zero-order hold), with the actuation
+latency, sensor noise and quantisation of the real hardware.
+
+The controllers are always built from the nominal robot description; ``plant_overrides``
+change only the simulated robot (that mismatch is what makes the simulation honest).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from codegen import controllers as ctl
+from codegen.robot import Robot, load
+from hil import metrics
+from hil.plant_model import TRUTH, build_plant, initial_state
+from hil.trajectories import make
+
+__all__ = ["SimConfig", "SimResult", "simulate"]
+
+
+@dataclass
+class SimConfig:
+    trajectory: str = "circle"
+    duration: float = 30.0
+    controller: str = "smc"  # or "lqr"
+    plant_overrides: dict[str, float] = field(default_factory=dict)
+    step_under_wheel: str | None = None  # "left" | "right"
+    knee_control: bool = True
+    seed: int = 0
+    param_overrides: dict[str, float] = field(default_factory=dict)  # live params
+
+
+@dataclass
+class SimResult:
+    t: np.ndarray
+    truth: np.ndarray  # (n, len(TRUTH))
+    ref: np.ndarray  # (n, 3) x_r, y_r, theta_r
+    telemetry: np.ndarray  # (n, len(ctl.TELEMETRY))
+    goal: np.ndarray  # (n, 4)
+    metrics: dict[str, float | bool]
+
+    def column(self, name: str) -> np.ndarray:
+        if name in TRUTH:
+            return self.truth[:, TRUTH.index(name)]
+        return self.telemetry[:, ctl.TELEMETRY.index(name)]
+
+
+def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
+             nominal: Robot | None = None) -> SimResult:
+    nominal = nominal or load()
+    plant_robot = nominal.with_overrides(cfg.plant_overrides)
+    if cfg.controller not in ("smc", "lqr"):
+        raise ValueError(f"controller must be smc or lqr, got {cfg.controller!r}")
+    blocks = ctl.build_blocks(nominal)
+    step = blocks["control_step"]
+    plant = build_plant(plant_robot)
+    pstep, sensors, truth_f = plant["plant_step"], plant["sensors"], plant["truth"]
+
+    params = ctl.default_params(nominal)
+    names = [p.name for p in nominal.tunables()]
+    overrides = dict(cfg.param_overrides)
+    overrides["controller"] = 1.0 if cfg.controller == "lqr" else 0.0
+    if not cfg.knee_control:
+        overrides.update(k_roll=0.0, k_roll_rate=0.0)
+    for k, v in overrides.items():
+        params[names.index(k)] = v
+
+    traj = make(cfg.trajectory, nominal, duration=cfg.duration + 1.0)
+    T = 1.0 / nominal["control_rate_hz"]
+    dtp = 1.0 / plant_robot["plant_rate_hz"]
+    sub = int(round(T / dtp))
+    latency = int(round(plant_robot["actuation_latency"] / dtp))
+    n_ctrl = int(round(cfg.duration / T))
+
+    d = np.array([1.0 if cfg.step_under_wheel == "left" else 0.0,
+                  1.0 if cfg.step_under_wheel == "right" else 0.0, 0.0, 1.0, 1.0])
+    x = initial_state(plant_robot, y=-nominal["init_lateral_offset"],
+                      pitch=np.radians(nominal["init_pitch_deg"]))
+    rng = np.random.default_rng(cfg.seed)
+    state = np.zeros(len(ctl.STATE))
+    state[:3] = x[:3]  # the robot is told its start pose; odometry carries it from there
+    u_applied = np.array([0.0, 0.0, nominal["knee_zero_ticks"], nominal["knee_zero_ticks"]])
+    pending: deque[tuple[int, np.ndarray]] = deque()
+    ticks_prev: np.ndarray | None = None
+
+    t_log = np.zeros(n_ctrl)
+    truth_log = np.zeros((n_ctrl, len(TRUTH)))
+    ref_log = np.zeros((n_ctrl, 3))
+    tel_log = np.zeros((n_ctrl, len(ctl.TELEMETRY)))
+    goal_log = np.zeros((n_ctrl, 4))
+    wall0 = time.perf_counter()
+    k_plant = 0
+    for k in range(n_ctrl):
+        t = k * T
+        imu, wvel, wticks, kticks = (np.array(a).ravel() for a in
+                                     sensors(x, u_applied, d, rng.standard_normal(5)))
+        dticks = np.zeros(2) if ticks_prev is None else wticks - ticks_prev
+        ticks_prev = wticks
+        xr, yr, thr, vr, wr = traj.at(t)
+        goal, state_n, tel = step(np.concatenate([imu, wvel, dticks, kticks]), state,
+                                  [xr, yr, thr, vr, wr, 0.0], [1.0, 0.0, 0.0, 0.0,
+                                                                1.0 if k == 0 else 0.0], params)
+        state = np.array(state_n).ravel()
+        pending.append((k_plant + latency, np.array(goal).ravel()))
+        tr = np.array(truth_f(x, d)).ravel()
+        t_log[k], truth_log[k], ref_log[k] = t, tr, (xr, yr, thr)
+        tel_log[k], goal_log[k] = np.array(tel).ravel(), np.array(goal).ravel()
+        if abs(tr[3]) > np.radians(80):  # on the ground: nothing more to learn
+            t_log, truth_log, ref_log = t_log[:k + 1], truth_log[:k + 1], ref_log[:k + 1]
+            tel_log, goal_log = tel_log[:k + 1], goal_log[:k + 1]
+            break
+        for _ in range(sub):
+            while pending and pending[0][0] <= k_plant:
+                u_applied = pending.popleft()[1]
+            x = np.array(pstep(x, u_applied, d)).ravel()
+            k_plant += 1
+        if progress and k % 200 == 0:
+            progress(t)
+    wall = time.perf_counter() - wall0
+
+    m = metrics.compute(t_log, truth_log[:, 3], truth_log[:, 4], truth_log[:, 0],
+                        truth_log[:, 1], truth_log[:, 2], ref_log[:, 0], ref_log[:, 1],
+                        ref_log[:, 2])
+    m["realtime_factor"] = float(t_log[-1] / wall) if wall > 0 else float("inf")
+    return SimResult(t_log, truth_log, ref_log, tel_log, goal_log, m)
+
+
+
