@@ -61,18 +61,23 @@ class _Lines:
         last = self.headers[k + 1][0] - 1 if k + 1 < len(self.headers) else len(self.lines)
         return first, last
 
-    def find(self, span: tuple[int, int], pattern: str) -> int:
+    def find(self, span: tuple[int, int], pattern: str, nth: int = 0) -> int:
         rx = re.compile(pattern)
         for i in range(span[0], span[1] + 1):
             if rx.search(self.lines[i - 1].split("#", 1)[0]):
-                return i
+                if nth == 0:
+                    return i
+                nth -= 1
         return span[0]
 
     def key(self, span: tuple[int, int], key: str) -> int:
         return self.find(span, rf"^\s*{re.escape(key)}\s*=")
 
-    def field(self, span: tuple[int, int], name: str) -> int:
-        return self.find(span, rf"name\s*=\s*\"{re.escape(name)}\"")
+    def field(self, span: tuple[int, int], name: str, nth: int = 0) -> int:
+        """Line of the ``nth`` field named ``name``: searched from the ``fields`` key on,
+        so the message's own ``name`` is not mistaken for a field."""
+        start = self.key(span, "fields")
+        return self.find((start, span[1]), rf"name\s*=\s*\"{re.escape(name)}\"", nth)
 
 
 def parse(path: Path | str) -> Protocol:
@@ -214,8 +219,10 @@ def _parse_messages(raw: Any, enums: dict[str, Enum], max_payload: int, lines: _
         fields = _parse_fields(name, table.get("fields"), enums, span, lines, err)
         size = sum(f.size for f in fields)
         if size > max_payload:
-            raise err(span[0], f"message {name}: payload is {size} bytes, more than "
-                      f"max_payload = {max_payload}")
+            over = next(f for f in fields if f.offset + f.size > max_payload)
+            raise err(over.line, f"message {name}: payload is {size} bytes, more than "
+                      f"max_payload = {max_payload} (field {over.name!r} ends at byte "
+                      f"{over.offset + over.size})")
         names[name] = span[0]
         ids[mid] = name
         extra = crc_extra(name, [(f.spec_type, f.name) for f in fields])
@@ -233,7 +240,8 @@ def _parse_fields(mname: str, raw: Any, enums: dict[str, Enum], span: tuple[int,
     offset = 0
     for item in raw:
         fname = item.get("name") if isinstance(item, dict) else None
-        line = lines.field(span, fname) if isinstance(fname, str) else span[0]
+        nth = sum(f.name == fname for f in fields)
+        line = lines.field(span, fname, nth) if isinstance(fname, str) else span[0]
         if not isinstance(item, dict) or set(item) - {"name", "type", "enum", "unit", "doc"}:
             raise err(line, f"message {mname}: a field must be {{ name, type [, enum, unit, "
                       f"doc] }}, got {item!r}")
