@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import hashlib
 import tomllib
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 __all__ = ["Param", "Robot", "load", "parse_overrides", "DESCRIPTION_PATH", "RobotDescriptionError"]
 
@@ -65,7 +66,7 @@ class Robot:
         """Live-tunable parameters in file order: their index is the firmware's param id."""
         return [p for p in self.params.values() if p.tunable]
 
-    def with_overrides(self, overrides: Mapping[str, float]) -> "Robot":
+    def with_overrides(self, overrides: Mapping[str, float]) -> Robot:
         params = dict(self.params)
         for name, value in overrides.items():
             if name not in params:

@@ -9,16 +9,16 @@ change only the simulated robot (that mismatch is what makes the simulation hone
 from __future__ import annotations
 
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import casadi as ca
 import numpy as np
 
 from codegen import controllers as ctl
 from codegen.robot import Robot, load
 from hil import metrics
-from hil.plant_model import TRUTH, build_plant, initial_state
+from hil.plant_model import NX, TRUTH, build_plant, initial_state
 from hil.trajectories import make
 
 __all__ = ["SimConfig", "SimResult", "simulate"]
@@ -76,6 +76,16 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     dtp = 1.0 / plant_robot["plant_rate_hz"]
     sub = int(round(T / dtp))
     latency = int(round(plant_robot["actuation_latency"] / dtp))
+    if not 0 <= latency <= sub:
+        raise ValueError("actuation_latency must be within one control period")
+    # One control period of plant steps in one call: the previous goal until the latency
+    # has passed, then the new one.
+    xs, u_old, u_new, ds = (ca.MX.sym(n, k) for n, k in
+                            (("x", NX), ("u_old", 4), ("u_new", 4), ("d", 5)))
+    xp = xs
+    for i in range(sub):
+        xp = pstep(xp, u_old if i < latency else u_new, ds)
+    period = ca.Function("period", [xs, u_old, u_new, ds], [xp]).expand()
     n_ctrl = int(round(cfg.duration / T))
 
     d = np.array([1.0 if cfg.step_under_wheel == "left" else 0.0,
@@ -86,7 +96,6 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     state = np.zeros(len(ctl.STATE))
     state[:3] = x[:3]  # the robot is told its start pose; odometry carries it from there
     u_applied = np.array([0.0, 0.0, nominal["knee_zero_ticks"], nominal["knee_zero_ticks"]])
-    pending: deque[tuple[int, np.ndarray]] = deque()
     ticks_prev: np.ndarray | None = None
 
     t_log = np.zeros(n_ctrl)
@@ -95,7 +104,6 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     tel_log = np.zeros((n_ctrl, len(ctl.TELEMETRY)))
     goal_log = np.zeros((n_ctrl, 4))
     wall0 = time.perf_counter()
-    k_plant = 0
     for k in range(n_ctrl):
         t = k * T
         imu, wvel, wticks, kticks = (np.array(a).ravel() for a in
@@ -107,19 +115,16 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
                                   [xr, yr, thr, vr, wr, 0.0], [1.0, 0.0, 0.0, 0.0,
                                                                 1.0 if k == 0 else 0.0], params)
         state = np.array(state_n).ravel()
-        pending.append((k_plant + latency, np.array(goal).ravel()))
+        goal = np.array(goal).ravel()
         tr = np.array(truth_f(x, d)).ravel()
         t_log[k], truth_log[k], ref_log[k] = t, tr, (xr, yr, thr)
-        tel_log[k], goal_log[k] = np.array(tel).ravel(), np.array(goal).ravel()
+        tel_log[k], goal_log[k] = np.array(tel).ravel(), goal
         if abs(tr[3]) > np.radians(80):  # on the ground: nothing more to learn
             t_log, truth_log, ref_log = t_log[:k + 1], truth_log[:k + 1], ref_log[:k + 1]
             tel_log, goal_log = tel_log[:k + 1], goal_log[:k + 1]
             break
-        for _ in range(sub):
-            while pending and pending[0][0] <= k_plant:
-                u_applied = pending.popleft()[1]
-            x = np.array(pstep(x, u_applied, d)).ravel()
-            k_plant += 1
+        x = np.array(period(x, u_applied, goal, d)).ravel()
+        u_applied = goal
         if progress and k % 200 == 0:
             progress(t)
     wall = time.perf_counter() - wall0
