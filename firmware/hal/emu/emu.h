@@ -1,0 +1,114 @@
+/* The emulated OpenCR: the world around the firmware core (plant, Dynamixel bus, IMU, host
+ * USB link, battery, faults) and the simulated clock that hal_time_us() reads.
+ *
+ * Lockstep, as PX4 SITL: the firmware never sees wall time. emu_run_until() calls
+ * balbot_poll() once per poll quantum of simulated time; HAL calls that take time on the
+ * real board (Dynamixel transfers) advance the clock inside the call, stepping the plant
+ * as it goes. Nothing here reads a wall clock, so a run is a pure function of the config,
+ * the seed and the host bytes (and the simulated times they were injected at).
+ *
+ * Single instance (the core is), no heap. Used by hil/emulator.py through ctypes and by the
+ * sanitizer / fuzz drivers in this folder. C11. */
+#ifndef BALBOT_EMU_H
+#define BALBOT_EMU_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define EMU_NUM_SERVOS 4
+#define EMU_CT_SIZE 256 /* one XM430 control table (RAM + EEPROM) per servo */
+#define EMU_TRUTH_N 8   /* x, y, yaw, pitch, roll, v, yaw_rate, pitch_rate */
+
+typedef struct {
+  uint64_t seed;
+  uint32_t plant_dt_us;          /* 1e6 / plant_rate_hz */
+  uint32_t poll_us;              /* simulated time between two balbot_poll() calls */
+  uint32_t actuation_latency_us; /* sensor sample -> goal applied to the plant */
+  uint32_t dxl_baud;
+  uint32_t bus_timeout_us;       /* how long the master waits for a silent servo */
+  uint8_t dxl_id[EMU_NUM_SERVOS];/* by HAL role: wheel L, wheel R, knee L, knee R */
+  uint8_t return_delay;          /* control table address 9, 2 us units */
+  int32_t velocity_limit;        /* control table address 44 of the wheels */
+  double battery_v;              /* healthy supply */
+  uint32_t usb_bytes_per_ms;     /* device -> host throughput of the CDC link */
+  uint32_t record_every_us;      /* truth record period (multiple of plant_dt_us) */
+} emu_config_t;
+
+/* Plant state size the library was built for (the generated plant's nx). */
+int emu_nx(void);
+
+/* Reset the world to x0 (nx doubles), servos at their defaults, clock at 0. */
+int emu_init(const emu_config_t *cfg, const double *x0);
+/* Power the board on: balbot_init(). Between the two, the servo tables may be loaded. */
+void emu_boot(void);
+/* Run the firmware and the world until the clock reaches t_us (returns the clock). */
+uint64_t emu_run_until(uint64_t t_us);
+uint64_t emu_time_us(void);
+
+/* Host USB link. Bytes the host wrote arrive now; lost / garbled by the link faults. */
+size_t emu_host_rx(const uint8_t *buf, size_t len);
+/* Bytes the firmware sent that have crossed the USB link by now. */
+size_t emu_host_tx(uint8_t *buf, size_t max);
+
+/* Faults. Times are simulated microseconds; an event in the past applies now. */
+typedef enum {
+  EMU_F_PUSH = 1,        /* a: force N (forward +), b: duration s */
+  EMU_F_STEP = 2,        /* a: 0 left, 1 right; b: 1 on the step, 0 off */
+  EMU_F_BATTERY = 3,     /* a: supply volts */
+  EMU_F_SERVO_MISSING = 4,/* a: role 0..3; b: 1 missing, 0 back */
+  EMU_F_SERVO_STALL = 5, /* a: role 0..3: overload shutdown (hardware error, torque off) */
+  EMU_F_IMU_NOISE = 6,   /* a: noise sigma multiplier (1 = nominal) */
+  EMU_F_IMU_BIAS = 7,    /* a: axis 0 roll deg, 1 pitch deg, 2..4 gyro x,y,z deg/s; b: bias */
+  EMU_F_IMU_FAIL = 8,    /* a: 1 the IMU reports not ready, 0 ready */
+  EMU_F_LINK_DROP = 9,   /* a: probability a host byte is lost */
+  EMU_F_LINK_GARBLE = 10,/* a: probability a host byte gets one bit flipped */
+  EMU_F_LINK_SILENCE = 11 /* a: 1 nothing from the host reaches the board, 0 restored */
+} emu_fault_kind_t;
+int emu_fault(uint64_t t_us, int kind, double a, double b);
+
+/* A snapshot of the world, recorded every record_every_us of simulated time. */
+typedef struct {
+  uint64_t t_us;
+  double truth[EMU_TRUTH_N];
+  double u[4];                 /* goals the plant is using: wheel units L,R, knee ticks L,R */
+  double d[5];                 /* step L, step R, push N, wheel torque L, R */
+  int32_t present_velocity[EMU_NUM_SERVOS];
+  int32_t present_position[EMU_NUM_SERVOS];
+  uint8_t torque_enable[EMU_NUM_SERVOS];
+  uint8_t hw_error[EMU_NUM_SERVOS];
+  double imu[5];               /* what hal_imu_read reports (roll, pitch deg, gyro raw) */
+  double battery_v;
+} emu_record_t;
+/* Oldest first; returns how many were copied (and removed). */
+size_t emu_records(emu_record_t *out, size_t max);
+/* The world now (same layout, not queued). */
+void emu_snapshot(emu_record_t *out);
+
+/* Counters, for tests and the bench. */
+typedef struct {
+  uint64_t polls, plant_steps, bus_reads, bus_writes, bus_timeouts;
+  uint64_t host_rx_bytes, host_rx_dropped, host_rx_overflow, host_rx_garbled;
+  uint64_t host_tx_bytes, host_tx_overflow;
+  uint64_t last_goal_write_us;  /* clock when the last goal sync write finished */
+  uint64_t last_goal_apply_us;  /* clock when the plant started using the last goals */
+  uint64_t last_rx_us;          /* clock when the last host byte arrived */
+  uint64_t records_dropped;
+} emu_stats_t;
+void emu_stats(emu_stats_t *out);
+
+/* Dynamixel servo-bus bridge (the OpenCR USB-to-Dynamixel mode), by HAL role 0..3: the same
+ * control tables the firmware reaches through the HAL. The Protocol 2.0 slave (hil/dxl_bus.py)
+ * applies the servo's access rules and mirrors the tables through these raw calls. */
+bool emu_servo_present(int role);
+bool emu_servo_peek(int role, uint16_t addr, uint16_t len, uint8_t *out);
+bool emu_servo_poke(int role, uint16_t addr, uint16_t len, const uint8_t *data);
+
+#ifdef __cplusplus
+}
+#endif
+#endif /* BALBOT_EMU_H */

@@ -1,0 +1,122 @@
+/* firmware/core/hal.h for the emulated OpenCR. Every call costs the simulated time its real
+ * counterpart costs on the board: Dynamixel transfers take their Protocol 2.0 packet length
+ * at the configured baud plus each servo's Return Delay Time, a silent servo costs the bus
+ * timeout; the IMU and USB calls are treated as instantaneous (microseconds on the board). */
+#include <math.h>
+#include <string.h>
+
+#include "emu_internal.h"
+
+uint64_t hal_time_us(void) { return emu_w.now_us; }
+
+bool hal_imu_read(hal_imu_t *out) {
+  const emu_world_t *w = &emu_w;
+  if (w->imu_fail) return false;
+  out->rpy_deg[0] = (float)w->imu[0];
+  out->rpy_deg[1] = (float)w->imu[1];
+  out->rpy_deg[2] = (float)(w->truth[2] * (180.0 / 3.14159265358979323846));
+  for (int i = 0; i < 3; i++) {
+    const double g = floor(w->imu[2 + i] + 0.5);
+    out->gyro_raw[i] = (int16_t)(g > 32767.0 ? 32767.0 : g < -32768.0 ? -32768.0 : g);
+  }
+  return true;
+}
+
+/* Simulated time of n bytes on the bus (8N1: 10 bits a byte), rounded up to 1 us. */
+static uint64_t bus_us(uint32_t bytes) {
+  return ((uint64_t)bytes * 10u * 1000000u + emu_w.cfg.dxl_baud - 1u) / emu_w.cfg.dxl_baud;
+}
+
+/* Protocol 2.0 sizes: header 4 + ID 1 + length 2 + instruction 1 + CRC 2 = 10 bytes framing. */
+enum { DXL_FRAME = 10, DXL_STATUS_DATA = 8 /* present velocity + present position */ };
+
+bool hal_motors_read(hal_motors_t *out) {
+  emu_world_t *w = &emu_w;
+  memset(out, 0, sizeof *out);
+  /* Sync Read of 8 bytes from Present Velocity (128..135) of the four IDs */
+  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
+  w->stats.bus_reads++;
+  for (int i = 0; i < HAL_NUM_MOTORS; i++) {
+    const emu_servo_t *s = &w->servo[i];
+    if (!emu_servo_hears(i)) {
+      emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+      w->stats.bus_timeouts++;
+      continue;
+    }
+    /* the servo latches its registers on reception, answers after its Return Delay Time */
+    const int32_t vel = emu_ct_get_s32(s, CT_PRESENT_VELOCITY);
+    const int32_t pos = emu_ct_get_s32(s, CT_PRESENT_POSITION);
+    const uint8_t err = s->ct[CT_HARDWARE_ERROR];
+    emu_advance_to(w->now_us + 2u * s->ct[CT_RETURN_DELAY] + bus_us(DXL_FRAME + 1 + DXL_STATUS_DATA));
+    out->present_velocity[i] = vel;
+    out->present_position[i] = pos;
+    out->hw_error[i] = err;
+    out->ok_mask |= (uint8_t)(1u << i);
+  }
+  /* the sample the next goals are computed from (actuation latency is counted from here) */
+  w->ctl_sample_us = w->sample_t_us;
+  return out->ok_mask == (1u << HAL_NUM_MOTORS) - 1u;
+}
+
+/* Sync Write of `len` bytes to n servos: framing + address 2 + length 2 + n * (ID + data). */
+static void sync_write_time(uint32_t n, uint32_t len) {
+  emu_advance_to(emu_w.now_us + bus_us(DXL_FRAME + 4 + n * (1 + len)));
+  emu_w.stats.bus_writes++;
+}
+
+bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]) {
+  emu_world_t *w = &emu_w;
+  sync_write_time(2, 4); /* goal velocity of the wheels */
+  sync_write_time(2, 4); /* goal position of the knees */
+  emu_pending_t p = {0};
+  for (int i = 0; i < 2; i++) {
+    p.wheel[i] = wheel_goal_velocity[i];
+    p.knee[i] = knee_goal_position[i];
+    if (emu_servo_hears(i)) p.reached |= (uint8_t)(1u << i);
+    if (emu_servo_hears(2 + i)) p.reached |= (uint8_t)(1u << (2 + i));
+  }
+  /* the plant sees the goals actuation_latency after the sample they came from, and never
+   * before the write has crossed the bus */
+  const uint64_t due = w->ctl_sample_us + w->cfg.actuation_latency_us;
+  p.t_apply = due > w->now_us ? due : w->now_us;
+  w->stats.last_goal_write_us = w->now_us;
+  if (w->pend_len == EMU_PEND_CAP) { /* cannot happen at one write per period; keep newest */
+    w->pend_head = (w->pend_head + 1) % EMU_PEND_CAP;
+    w->pend_len--;
+  }
+  w->pend[(w->pend_head + w->pend_len) % EMU_PEND_CAP] = p;
+  w->pend_len++;
+  return true;
+}
+
+bool hal_motors_torque(bool wheels_on, bool knees_on) {
+  emu_world_t *w = &emu_w;
+  sync_write_time(HAL_NUM_MOTORS, 1); /* Torque Enable (64) of all four */
+  bool ok = true;
+  for (int i = 0; i < HAL_NUM_MOTORS; i++) {
+    emu_servo_t *s = &w->servo[i];
+    const bool on = i < 2 ? wheels_on : knees_on;
+    if (!emu_servo_hears(i)) {
+      ok = false;
+      continue;
+    }
+    /* a servo in overload shutdown refuses torque until rebooted; turning it off is immediate
+     * (safety path: no actuation latency) */
+    if (on && s->ct[CT_HARDWARE_ERROR]) {
+      ok = false;
+      continue;
+    }
+    s->ct[CT_TORQUE_ENABLE] = on ? 1u : 0u;
+  }
+  return ok;
+}
+
+size_t hal_serial_read(uint8_t *buf, size_t max) { return emu_fifo_pop(&emu_w.rx, buf, max); }
+
+size_t hal_serial_write(const uint8_t *buf, size_t len) {
+  return emu_fifo_push(&emu_w.tx, buf, len);
+}
+
+size_t hal_serial_tx_free(void) { return emu_w.tx.cap - emu_w.tx.len; }
+
+float hal_battery_voltage(void) { return (float)emu_w.battery_v; }

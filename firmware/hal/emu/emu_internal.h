@@ -1,0 +1,95 @@
+/* Internal state of the emulated OpenCR, shared by emu_world.c and emu_hal.c only. */
+#ifndef BALBOT_EMU_INTERNAL_H
+#define BALBOT_EMU_INTERNAL_H
+
+#include "emu.h"
+#include "emu_plant.h"
+#include "hal.h"
+
+#define EMU_NX_MAX 64
+#define EMU_PEND_CAP 16
+#define EMU_EVENT_CAP 64
+#define EMU_REC_CAP 4096
+
+/* XM430 control table addresses (e-Manual, Protocol 2.0) */
+enum {
+  CT_MODEL_NUMBER = 0, CT_FIRMWARE_VERSION = 6, CT_ID = 7, CT_BAUD_RATE = 8,
+  CT_RETURN_DELAY = 9, CT_OPERATING_MODE = 11, CT_TEMPERATURE_LIMIT = 31,
+  CT_MAX_VOLTAGE = 32, CT_MIN_VOLTAGE = 34, CT_PWM_LIMIT = 36, CT_VELOCITY_LIMIT = 44,
+  CT_MAX_POSITION = 48, CT_MIN_POSITION = 52, CT_TORQUE_ENABLE = 64, CT_LED = 65,
+  CT_STATUS_RETURN_LEVEL = 68, CT_HARDWARE_ERROR = 70, CT_GOAL_VELOCITY = 104,
+  CT_GOAL_POSITION = 116, CT_REALTIME_TICK = 120, CT_PRESENT_PWM = 124,
+  CT_PRESENT_VELOCITY = 128, CT_PRESENT_POSITION = 132, CT_PRESENT_INPUT_VOLTAGE = 144,
+  CT_PRESENT_TEMPERATURE = 146
+};
+
+typedef struct { uint64_t s[4]; } emu_rng_t;
+
+typedef struct {
+  uint8_t ct[EMU_CT_SIZE];
+  bool present; /* on the bus and powered (a hardware error, e.g. overload, is latched in
+                 * the table's Hardware Error Status until a reboot, as on the servo) */
+} emu_servo_t;
+
+typedef struct {
+  uint8_t *buf;
+  size_t cap, head, len;
+} emu_fifo_t;
+
+/* A goal sync write on its way to the plant (actuation latency). */
+typedef struct {
+  uint64_t t_apply;
+  int32_t wheel[2], knee[2];
+  uint8_t reached; /* bit per role: the servo was on the bus when the write went out */
+} emu_pending_t;
+
+typedef struct {
+  uint64_t t_us;
+  int kind;
+  double a, b;
+  bool done;
+} emu_event_t;
+
+typedef struct {
+  emu_config_t cfg;
+  uint64_t now_us; /* the firmware clock */
+  uint64_t t_x;    /* time of the plant state x (a plant-step boundary, <= now_us) */
+  int nx;
+  double x[EMU_NX_MAX];
+  double u[4], d[5];
+  double imu[5], truth[EMU_TRUTH_N];
+  uint64_t sample_t_us; /* plant time of the sensor values the servos report */
+  uint64_t ctl_sample_us; /* sample time of the last group read (latency reference) */
+  emu_servo_t servo[EMU_NUM_SERVOS];
+  emu_pending_t pend[EMU_PEND_CAP];
+  size_t pend_head, pend_len;
+  emu_event_t events[EMU_EVENT_CAP];
+  int n_events;
+  emu_rng_t rng_imu, rng_link;
+  double imu_noise_scale, imu_bias[5];
+  bool imu_fail;
+  double push_force;
+  uint64_t push_until_us;
+  double battery_v;
+  double link_drop_p, link_garble_p;
+  bool link_silent;
+  uint8_t rx_buf[2048], tx_buf[2048], wire_buf[1 << 16];
+  emu_fifo_t rx, tx, wire; /* host->board CDC buffer, board CDC buffer, bytes on the host side */
+  emu_record_t rec[EMU_REC_CAP];
+  size_t rec_head, rec_len;
+  uint64_t next_record_us;
+  emu_stats_t stats;
+} emu_world_t;
+
+extern emu_world_t emu_w;
+
+void emu_advance_to(uint64_t t_us);
+uint64_t emu_rng_next(emu_rng_t *r);
+double emu_rng_uniform(emu_rng_t *r);
+size_t emu_fifo_push(emu_fifo_t *f, const uint8_t *b, size_t n);
+size_t emu_fifo_pop(emu_fifo_t *f, uint8_t *b, size_t n);
+bool emu_servo_hears(int role); /* answers the firmware's packets */
+int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
+void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
+
+#endif /* BALBOT_EMU_INTERNAL_H */

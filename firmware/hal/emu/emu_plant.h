@@ -1,0 +1,19 @@
+/* The simulated robot as generated from hil/plant_model.py (CasADi -> C, double), behind a
+ * fixed interface. hil/build.py renders the glue (emu_plant_glue.c) that implements this over
+ * whatever symbol names codegen/c_backend.py produced. Each returns 0 on success. */
+#ifndef BALBOT_EMU_PLANT_H
+#define BALBOT_EMU_PLANT_H
+
+#define EMU_PLANT_NU 4
+#define EMU_PLANT_ND 5
+#define EMU_PLANT_NNOISE 5
+
+int emu_plant_nx(void);
+/* One plant step of dt = 1 / plant_rate_hz: x_next = plant_step(x, u, d). */
+int emu_plant_step(const double *x, const double *u, const double *d, double *x_next);
+int emu_plant_sensors(const double *x, const double *u, const double *d, const double *noise,
+                      double imu[5], double wheel_vel[2], double wheel_ticks[2],
+                      double knee_ticks[2]);
+int emu_plant_truth(const double *x, const double *u, const double *d, double truth[8]);
+
+#endif /* BALBOT_EMU_PLANT_H */

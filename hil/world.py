@@ -1,0 +1,314 @@
+"""The emulated OpenCR's C world (firmware + plant + bus + IMU + PRNG) through ctypes.
+
+    world = World.create(robot, seed=1)          # builds build/emu/lib/libbalbot_emu.so
+    world.run_until(2_000_000)                   # 2 s of robot time, as fast as it goes
+    world.host_rx(frame); out = world.host_tx()  # the USB link, byte for byte
+    world.fault(parse_fault("push:force=30,at=1.5", robot))
+    world.records()                              # truth every record_every_us
+
+One world per process: the firmware core is a single instance (static state). Everything in
+it runs on the simulated clock, so a run is a function of the seed, the faults and the host
+bytes (with the robot times they arrived at) only.
+"""
+
+from __future__ import annotations
+
+import ctypes as C
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from codegen.robot import Robot
+
+__all__ = ["World", "Fault", "FaultError", "parse_fault", "FAULT_KINDS", "record_dict",
+           "EmuConfig", "EmuRecord", "EmuStats", "TRUTH_FIELDS"]
+
+TRUTH_FIELDS = ("x", "y", "yaw", "pitch", "roll", "v", "yaw_rate", "pitch_rate")
+
+
+class EmuConfig(C.Structure):
+    _fields_ = [
+        ("seed", C.c_uint64), ("plant_dt_us", C.c_uint32), ("poll_us", C.c_uint32),
+        ("actuation_latency_us", C.c_uint32), ("dxl_baud", C.c_uint32),
+        ("bus_timeout_us", C.c_uint32), ("dxl_id", C.c_uint8 * 4), ("return_delay", C.c_uint8),
+        ("velocity_limit", C.c_int32), ("battery_v", C.c_double),
+        ("usb_bytes_per_ms", C.c_uint32), ("record_every_us", C.c_uint32),
+    ]
+
+
+class EmuRecord(C.Structure):
+    _fields_ = [
+        ("t_us", C.c_uint64), ("truth", C.c_double * 8), ("u", C.c_double * 4),
+        ("d", C.c_double * 5), ("present_velocity", C.c_int32 * 4),
+        ("present_position", C.c_int32 * 4), ("torque_enable", C.c_uint8 * 4),
+        ("hw_error", C.c_uint8 * 4), ("imu", C.c_double * 5), ("battery_v", C.c_double),
+    ]
+
+
+class EmuStats(C.Structure):
+    _fields_ = [(n, C.c_uint64) for n in (
+        "polls", "plant_steps", "bus_reads", "bus_writes", "bus_timeouts", "host_rx_bytes",
+        "host_rx_dropped", "host_rx_overflow", "host_rx_garbled", "host_tx_bytes",
+        "host_tx_overflow", "last_goal_write_us", "last_goal_apply_us", "last_rx_us",
+        "records_dropped")]
+
+
+def record_dict(r: EmuRecord) -> dict[str, Any]:
+    """A record as JSON-able data (SI units and rad for the truth; servo units otherwise)."""
+    out: dict[str, Any] = {"t": r.t_us * 1e-6, "t_us": int(r.t_us)}
+    out.update({k: float(v) for k, v in zip(TRUTH_FIELDS, r.truth, strict=True)})
+    out["u"] = list(r.u)
+    out["d"] = list(r.d)
+    out["present_velocity"] = list(r.present_velocity)
+    out["present_position"] = list(r.present_position)
+    out["torque_enable"] = list(r.torque_enable)
+    out["hw_error"] = list(r.hw_error)
+    out["imu"] = list(r.imu)
+    out["battery_v"] = float(r.battery_v)
+    return out
+
+
+# --- faults ------------------------------------------------------------------------------
+class FaultError(ValueError):
+    """A --fault specification that cannot be parsed."""
+
+
+# kind -> (C enum value, allowed keys with defaults). Times `at` (and `until`) in robot s.
+FAULT_KINDS: dict[str, tuple[int, dict[str, float | str]]] = {
+    "push": (1, {"at": 0.0, "force": 20.0, "duration": 0.1}),
+    "step": (2, {"at": 0.0, "side": "left"}),
+    "battery": (3, {"at": 0.0, "v": 10.0}),
+    "servo-missing": (4, {"at": 0.0, "id": 1.0, "until": -1.0}),
+    "servo-stall": (5, {"at": 0.0, "id": 1.0}),
+    "imu-noise": (6, {"at": 0.0, "scale": 5.0}),
+    "imu-bias": (7, {"at": 0.0, "axis": "pitch", "value": 1.0}),
+    "imu-fail": (8, {"at": 0.0, "until": -1.0}),
+    "link-drop": (9, {"at": 0.0, "p": 0.01, "until": -1.0}),
+    "link-garble": (10, {"at": 0.0, "p": 0.01, "until": -1.0}),
+    "host-silence": (11, {"at": 0.0, "until": -1.0}),
+}
+_IMU_AXES = {"roll": 0, "pitch": 1, "gyro_x": 2, "gyro_y": 3, "gyro_z": 4}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault, as the C world takes it: (time, kind, a, b); ``until`` adds the undo."""
+
+    kind: str
+    t_us: int
+    a: float
+    b: float
+    undo: tuple[int, float, float] | None = None   # (t_us, a, b) restoring the nominal
+
+    def __str__(self) -> str:
+        return f"{self.kind}@{self.t_us * 1e-6:g}s(a={self.a:g}, b={self.b:g})"
+
+
+def _role_of(robot: Robot, dxl_id: float) -> int:
+    ids = [int(robot[n]) for n in ("wheel_id_left", "wheel_id_right", "knee_id_left",
+                                   "knee_id_right")]
+    if int(dxl_id) not in ids:
+        raise FaultError(f"servo id {int(dxl_id)} is not on this robot (ids: {ids})")
+    return ids.index(int(dxl_id))
+
+
+def parse_fault(spec: str, robot: Robot) -> Fault:
+    """``kind[:key=value,...]``, e.g. ``push:force=30,at=2``, ``servo-missing:id=2,at=3``,
+    ``step:side=left``, ``host-silence:at=4,until=6``. Kinds: see FAULT_KINDS."""
+    kind, _, rest = spec.strip().partition(":")
+    if kind not in FAULT_KINDS:
+        raise FaultError(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
+    _code, defaults = FAULT_KINDS[kind]
+    vals: dict[str, float | str] = dict(defaults)
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or key not in defaults:
+            raise FaultError(f"{kind}: expected one of {sorted(defaults)} as key=value, "
+                             f"got {item!r}")
+        if isinstance(defaults[key], str):
+            vals[key] = value
+        else:
+            try:
+                vals[key] = float(value)
+            except ValueError:
+                raise FaultError(f"{kind}: {key}={value!r} is not a number") from None
+    t = int(round(float(vals["at"]) * 1e6))
+    if t < 0:
+        raise FaultError(f"{kind}: at must be >= 0")
+    until = float(vals.get("until", -1.0))
+    undo_t = int(round(until * 1e6)) if until >= 0 else None
+    if undo_t is not None and undo_t <= t:
+        raise FaultError(f"{kind}: until must be after at")
+    a = b = 0.0
+    undo: tuple[int, float, float] | None = None
+    if kind == "push":
+        a, b = float(vals["force"]), float(vals["duration"])
+    elif kind == "step":
+        side = str(vals["side"])
+        if side not in ("left", "right"):
+            raise FaultError(f"step: side must be left or right, got {side!r}")
+        a, b = (0.0 if side == "left" else 1.0), 1.0
+    elif kind == "battery":
+        a = float(vals["v"])
+    elif kind == "servo-missing":
+        a, b = float(_role_of(robot, float(vals["id"]))), 1.0
+        undo = None if undo_t is None else (undo_t, a, 0.0)
+    elif kind == "servo-stall":
+        a = float(_role_of(robot, float(vals["id"])))
+    elif kind == "imu-noise":
+        a = float(vals["scale"])
+    elif kind == "imu-bias":
+        axis = str(vals["axis"])
+        if axis not in _IMU_AXES:
+            raise FaultError(f"imu-bias: axis must be one of {list(_IMU_AXES)}, got {axis!r}")
+        a, b = float(_IMU_AXES[axis]), float(vals["value"])
+    elif kind in ("imu-fail", "host-silence"):
+        a = 1.0
+        undo = None if undo_t is None else (undo_t, 0.0, 0.0)
+    elif kind in ("link-drop", "link-garble"):
+        a = float(vals["p"])
+        if not 0.0 <= a <= 1.0:
+            raise FaultError(f"{kind}: p must be in [0, 1]")
+        undo = None if undo_t is None else (undo_t, 0.0, 0.0)
+    return Fault(kind, t, a, b, undo)
+
+
+# --- the world ---------------------------------------------------------------------------
+class World:
+    """The C world. Use :meth:`create` (build + load + init)."""
+
+    def __init__(self, lib_path: Path | str, robot: Robot, *, seed: int = 0,
+                 x0: np.ndarray | None = None, poll_us: int = 50, bus_timeout_us: int = 1000,
+                 record_every_us: int = 1000, battery_v: float = 12.0) -> None:
+        self.robot = robot
+        self.lib = lib = C.CDLL(str(lib_path))
+        lib.emu_nx.restype = C.c_int
+        lib.emu_init.argtypes = [C.POINTER(EmuConfig), C.POINTER(C.c_double)]
+        lib.emu_init.restype = C.c_int
+        lib.emu_run_until.argtypes = [C.c_uint64]
+        lib.emu_run_until.restype = C.c_uint64
+        lib.emu_time_us.restype = C.c_uint64
+        lib.emu_host_rx.argtypes = [C.c_char_p, C.c_size_t]
+        lib.emu_host_rx.restype = C.c_size_t
+        lib.emu_host_tx.argtypes = [C.c_char_p, C.c_size_t]
+        lib.emu_host_tx.restype = C.c_size_t
+        lib.emu_fault.argtypes = [C.c_uint64, C.c_int, C.c_double, C.c_double]
+        lib.emu_fault.restype = C.c_int
+        lib.emu_records.argtypes = [C.POINTER(EmuRecord), C.c_size_t]
+        lib.emu_records.restype = C.c_size_t
+        lib.emu_snapshot.argtypes = [C.POINTER(EmuRecord)]
+        lib.emu_stats.argtypes = [C.POINTER(EmuStats)]
+        for fn in ("emu_servo_peek", "emu_servo_poke"):
+            getattr(lib, fn).argtypes = [C.c_int, C.c_uint16, C.c_uint16, C.c_char_p]
+            getattr(lib, fn).restype = C.c_bool
+        lib.emu_servo_present.argtypes = [C.c_int]
+        lib.emu_servo_present.restype = C.c_bool
+
+        from hil.plant_model import initial_state
+        self.nx = int(lib.emu_nx())
+        x = np.asarray(initial_state(robot) if x0 is None else x0, dtype=float)
+        if x.shape != (self.nx,):
+            raise ValueError(f"x0 has shape {x.shape}, the plant has nx={self.nx}")
+        plant_dt = 1_000_000 / robot["plant_rate_hz"]
+        if plant_dt != int(plant_dt) or record_every_us % int(plant_dt):
+            raise ValueError("plant_rate_hz must divide 1 MHz and record_every_us the plant dt")
+        ids = [int(robot[n]) for n in ("wheel_id_left", "wheel_id_right", "knee_id_left",
+                                       "knee_id_right")]
+        self.config = EmuConfig(
+            seed=seed, plant_dt_us=int(plant_dt), poll_us=poll_us,
+            actuation_latency_us=int(round(robot["actuation_latency"] * 1e6)),
+            dxl_baud=int(robot["dxl_baud"]), bus_timeout_us=bus_timeout_us,
+            dxl_id=(C.c_uint8 * 4)(*ids), return_delay=int(robot["return_delay_time"]),
+            velocity_limit=int(robot["velocity_limit_units"]), battery_v=battery_v,
+            usb_bytes_per_ms=1024, record_every_us=record_every_us)
+        self._x0 = (C.c_double * self.nx)(*x)
+        self._rx_buf = C.create_string_buffer(1 << 16)
+        self._rec_buf = (EmuRecord * 4096)()
+        rc = lib.emu_init(C.byref(self.config), self._x0)
+        if rc != 0:
+            raise RuntimeError(f"emu_init failed ({rc})")
+        self.booted = False
+
+    def boot(self) -> None:
+        """Power on the board (balbot_init); load servo tables before this."""
+        if not self.booted:
+            self.lib.emu_boot()
+            self.booted = True
+
+    @classmethod
+    def create(cls, robot: Robot | None = None, *, lib: Path | str | None = None,
+               **kw: Any) -> World:
+        from codegen.robot import load
+        from hil.build import build_emulator
+
+        robot = robot or load()
+        path = lib or build_emulator(robot).path
+        return cls(path, robot, **kw)
+
+    # time ---------------------------------------------------------------------------------
+    @property
+    def t_us(self) -> int:
+        return int(self.lib.emu_time_us())
+
+    def run_until(self, t_us: int) -> int:
+        self.boot()
+        return int(self.lib.emu_run_until(int(t_us)))
+
+    # host link ----------------------------------------------------------------------------
+    def host_rx(self, data: bytes) -> int:
+        return int(self.lib.emu_host_rx(data, len(data))) if data else 0
+
+    def host_tx(self) -> bytes:
+        n = self.lib.emu_host_tx(self._rx_buf, len(self._rx_buf))
+        return self._rx_buf.raw[:n]
+
+    # faults -------------------------------------------------------------------------------
+    def fault(self, f: Fault, *, now: bool = False) -> None:
+        """Schedule a fault (``now``: at the current robot time instead of ``f.t_us``)."""
+        code = FAULT_KINDS[f.kind][0]
+        t = self.t_us if now else f.t_us
+        if self.lib.emu_fault(t, code, f.a, f.b) != 0:
+            raise FaultError(f"cannot schedule {f}: too many pending faults")
+        if f.undo is not None:
+            ut, ua, ub = f.undo
+            self.lib.emu_fault(t + (ut - f.t_us), code, ua, ub)
+
+    def faults(self, faults: Iterable[Fault]) -> None:
+        for f in faults:
+            self.fault(f)
+
+    # observation --------------------------------------------------------------------------
+    def records(self) -> list[EmuRecord]:
+        out: list[EmuRecord] = []
+        while True:
+            n = self.lib.emu_records(self._rec_buf, len(self._rec_buf))
+            out.extend(EmuRecord.from_buffer_copy(self._rec_buf[i]) for i in range(n))
+            if n < len(self._rec_buf):
+                return out
+
+    def snapshot(self) -> EmuRecord:
+        r = EmuRecord()
+        self.lib.emu_snapshot(C.byref(r))
+        return r
+
+    def stats(self) -> dict[str, int]:
+        s = EmuStats()
+        self.lib.emu_stats(C.byref(s))
+        return {n: int(getattr(s, n)) for n, _ in EmuStats._fields_}
+
+    # servo-bus bridge ---------------------------------------------------------------------
+    def servo_present(self, role: int) -> bool:
+        return bool(self.lib.emu_servo_present(role))
+
+    def servo_peek(self, role: int, addr: int, length: int) -> bytes:
+        buf = C.create_string_buffer(length)
+        if not self.lib.emu_servo_peek(role, addr, length, buf):
+            raise IndexError(f"servo role {role}: bad range {addr}+{length}")
+        return buf.raw
+
+    def servo_poke(self, role: int, addr: int, data: bytes) -> None:
+        if not self.lib.emu_servo_poke(role, addr, len(data), data):
+            raise IndexError(f"servo role {role}: bad range {addr}+{len(data)}")

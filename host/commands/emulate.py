@@ -1,0 +1,54 @@
+"""`balbot emulate`: the emulated OpenCR (firmware built natively against the emulation HAL,
+plant generated from the CasADi model) on a pty, for every other command to talk to.
+
+Prints ``port: /dev/pts/N`` first, ``dxl-port: /dev/pts/M`` second and ``truth: PATH``
+third (ground truth + fault injection socket), then serves until Ctrl-C / SIGTERM."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from host.errors import BalbotError
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "emulate", help="run the emulated OpenCR (firmware + simulated robot) on a pty",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--speed", default="1",
+                   help="robot seconds per wall second: 1 real time (teleop), 10 faster, "
+                        "0 or max as fast as possible (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="PRNG seed (IMU noise, link faults)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault, e.g. push:force=30,at=2  step:side=left  "
+                        "servo-missing:id=2,at=3  servo-stall:id=1,at=3  battery:v=10,at=5  "
+                        "imu-noise:scale=5  imu-bias:axis=pitch,value=2  imu-fail:at=1,until=2 "
+                        " link-drop:p=0.01  link-garble:p=0.01  host-silence:at=4,until=6 "
+                        "(times in robot seconds; repeatable)")
+    p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="change a robot.toml value for the simulated robot and firmware")
+    p.add_argument("--paused", action="store_true",
+                   help="start paused (resume / step through the truth socket)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="exit by itself at this robot time")
+    p.add_argument("--lib", type=Path, default=None, help=argparse.SUPPRESS)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from codegen.robot import RobotDescriptionError, load, parse_overrides
+    from hil.build import BuildError
+    from hil.emulator import EmulatorOptions, parse_speed, run_emulator
+    from hil.world import FaultError, parse_fault
+
+    try:
+        robot = load(overrides=parse_overrides(args.plant_param))
+        opts = EmulatorOptions(speed=parse_speed(args.speed), seed=args.seed,
+                               faults=[parse_fault(f, robot) for f in args.fault],
+                               paused=args.paused, duration_s=args.duration)
+        return run_emulator(robot, opts, lib=args.lib)
+    except (ValueError, FaultError, RobotDescriptionError, BuildError) as exc:
+        raise BalbotError(str(exc)) from None
