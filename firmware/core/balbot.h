@@ -23,15 +23,17 @@ typedef enum {
   BALBOT_MODE_ONBOARD = 4  /* constant v_r, w_r of the last point, propagated on board */
 } balbot_mode_t;
 
-/* Fault flags (bit mask): the bits of codegen/protocol.toml's `fault` enum (telemetry.faults). */
+/* Fault flags (bit mask): the bits of codegen/protocol.toml's `fault` enum (telemetry.faults);
+ * link.c fails to compile if the generated codec disagrees. */
 enum {
   BALBOT_FAULT_TILT = 0x0001u,          /* |pitch| > tilt_cutoff_deg: wheels off until re-armed */
   BALBOT_FAULT_HOST_TIMEOUT = 0x0002u,  /* no setpoint/heartbeat for host_timeout_ms */
   BALBOT_FAULT_MOTOR_MISSING = 0x0004u, /* a servo did not answer the group read */
   BALBOT_FAULT_MOTOR_ERROR = 0x0008u,   /* a servo reported a hardware error */
-  BALBOT_FAULT_LOW_BATTERY = 0x0010u,   /* battery below low_battery_v */
-  BALBOT_FAULT_IMU = 0x0020u,           /* the IMU was not ready */
-  BALBOT_FAULT_OVERRUN = 0x0040u        /* a control step started late (see overruns) */
+  BALBOT_FAULT_IMU = 0x0010u,           /* the IMU was not ready */
+  BALBOT_FAULT_LOW_BATTERY = 0x0020u,   /* battery below low_battery_v */
+  BALBOT_FAULT_OVERRUN = 0x0040u,       /* a control step overran (set for 1 s; see overruns) */
+  BALBOT_FAULT_TRACK_STARVED = 0x0080u  /* track mode: no future reference point queued */
 };
 
 /* Controller selection: SMC of the paper, or the LQR baseline. */
@@ -60,7 +62,6 @@ typedef struct {
   float battery_v;
   uint32_t loop_time_us;    /* duration of the last control step, us (board time) */
   uint32_t step_us_max;     /* longest control step seen, us */
-  uint32_t tx_skipped;      /* telemetry/reply frames not sent for lack of TX space */
   uint64_t last_host_us;    /* time of the last setpoint / heartbeat / command */
 } balbot_status_t;
 
@@ -70,7 +71,7 @@ void balbot_poll(void);
 
 /* Direct commands (also what the protocol handlers call). Return false when refused. */
 bool balbot_set_mode(balbot_mode_t mode);          /* false: refused (e.g. tilted) */
-void balbot_set_controller(balbot_controller_t c); /* default: generated BALBOT_CONTROLLER */
+bool balbot_set_controller(balbot_controller_t c); /* = param `controller` */
 bool balbot_set_setpoint(float v, float w, float height); /* teleop; feeds the watchdog */
 void balbot_heartbeat(void);                              /* feeds the watchdog */
 /* Track mode: a reference point q_r=(x,y,theta), mu_r=(v_r,w_r), due at robot time t_us. */

@@ -1,0 +1,115 @@
+"""Firmware configuration from the robot description: the live parameter table and the
+compile-time constants (IDs, rates, limits) the core and the OpenCR layer use.
+
+    cfg = firmware_config(robot, blocks)   # a plain, JSON-able manifest
+    cfg["params"][3]["name"]               # -> param id 3's name (robot.tunables() order)
+
+Templates only ever see this manifest, never the Robot object.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from typing import Any
+
+import casadi as ca
+
+from codegen.robot import Robot
+
+__all__ = ["firmware_config", "GAIN_SECTIONS", "ConfigError"]
+
+# [gains.*] section -> block whose `gains` input takes that slice of the parameter table.
+GAIN_SECTIONS = {
+    "gains.balance": "balance_smc",
+    "gains.yaw": "yaw_smc",
+    "gains.motion": "motion_command",
+    "gains.knee": "knee_level",
+}
+
+# Core constants taken from robot.toml as integers (name in the file -> C macro).
+_INT_CONSTANTS = {
+    "control_rate_hz": "CONTROL_RATE_HZ",
+    "wheel_id_left": "DXL_ID_WHEEL_L",
+    "wheel_id_right": "DXL_ID_WHEEL_R",
+    "knee_id_left": "DXL_ID_KNEE_L",
+    "knee_id_right": "DXL_ID_KNEE_R",
+    "dxl_baud": "DXL_BAUD",
+    "return_delay_time": "DXL_RETURN_DELAY",
+    "velocity_limit_units": "WHEEL_GOAL_LIMIT",
+    "knee_zero_ticks": "KNEE_ZERO_TICKS",
+}
+
+
+class ConfigError(ValueError):
+    """The robot description does not fit what the firmware needs."""
+
+
+def _c_float(v: float) -> str:
+    if math.isinf(v):
+        return "-FLT_MAX" if v < 0 else "FLT_MAX"
+    s = repr(float(v))
+    if "e" not in s and "." not in s:
+        s += ".0"
+    return s + "f"
+
+
+def _int(robot: Robot, name: str) -> int:
+    v = robot[name]
+    if v != int(v):
+        raise ConfigError(f"{name}: expected an integer, got {v}")
+    return int(v)
+
+
+def firmware_config(robot: Robot, blocks: dict[str, ca.Function]) -> dict[str, Any]:
+    """Everything the templates render, validated against the blocks' gains sizes."""
+    tunables = robot.tunables()
+    if len(tunables) > 65535:
+        raise ConfigError("more than 65535 parameters do not fit the protocol's u16 id")
+    params = []
+    for i, p in enumerate(tunables):
+        if len(p.name) > 20:  # param_value.name is char[20]
+            raise ConfigError(f"parameter name {p.name!r} is longer than 20 characters")
+        params.append({
+            "id": i, "name": p.name, "macro": "BALBOT_P_" + p.name.upper(),
+            "value": _c_float(p.value), "min": _c_float(-math.inf if p.min is None else p.min),
+            "max": _c_float(math.inf if p.max is None else p.max),
+            "section": p.section, "unit": p.unit,
+        })
+    gains = []
+    for section, block in GAIN_SECTIONS.items():
+        ids = [i for i, p in enumerate(tunables) if p.section == section]
+        if not ids or ids != list(range(ids[0], ids[0] + len(ids))):
+            raise ConfigError(f"[{section}] must be one contiguous run of tunables")
+        f = blocks[block]
+        n = int(f.size1_in(f.index_in("gains")))
+        if n != len(ids):
+            raise ConfigError(f"block {block}: gains input has {n} entries, "
+                              f"[{section}] has {len(ids)}")
+        gains.append({"macro": "BALBOT_GAINS_" + section.split(".")[1].upper(),
+                      "first": ids[0], "count": len(ids), "block": block})
+    ints = []
+    for name, macro in _INT_CONSTANTS.items():
+        ints.append({"macro": "BALBOT_" + macro, "value": _int(robot, name), "name": name})
+    rate = _int(robot, "control_rate_hz")
+    if 1_000_000 % rate:
+        raise ConfigError(f"control_rate_hz={rate} does not divide 1 s into whole microseconds")
+    tpr = robot["position_ticks_per_rev"]
+    knee_ticks = [robot["knee_zero_ticks"] + (robot[k] - robot["knee_nominal"]) * tpr
+                  / (2 * math.pi) for k in ("knee_min", "knee_max")]
+    lo, hi = sorted(knee_ticks)
+    floats = [
+        {"macro": "BALBOT_CONTROL_T", "value": _c_float(1.0 / rate), "doc": "control period T, s"},
+        {"macro": "BALBOT_DXL_PROTOCOL", "value": _c_float(robot["dxl_protocol"]),
+         "doc": "Dynamixel protocol version"},
+    ]
+    ints += [
+        {"macro": "BALBOT_CONTROL_PERIOD_US", "value": 1_000_000 // rate, "name": "1/rate"},
+        {"macro": "BALBOT_KNEE_GOAL_MIN", "value": math.ceil(lo), "name": "knee_min in ticks"},
+        {"macro": "BALBOT_KNEE_GOAL_MAX", "value": math.floor(hi), "name": "knee_max in ticks"},
+    ]
+    digest = robot.digest()
+    if not re.fullmatch(r"[0-9a-f]{16}", digest):
+        raise ConfigError(f"robot digest {digest!r} is not 16 hex digits")
+    return {"params": params, "gains": gains, "ints": ints, "floats": floats,
+            "robot_digest": digest, "param_count": len(params)}

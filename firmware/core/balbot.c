@@ -1,0 +1,443 @@
+/* balbot portable core: fixed-rate loop, modes and safety around the generated control step.
+ *
+ * balbot_control_step (generated from codegen/controllers.py, the same graph the offline
+ * simulation runs) is the paper's Fig. 2 for one period T: measure -> odometry (eq. 16-22)
+ * -> reference (eq. 36) + motion command (eq. 37-42) when tracking, else the setpoint ->
+ * balance SMC (eq. 28-33) + yaw SMC (eq. 23-27) or the LQR baseline (param `controller`)
+ * -> torque-to-speed (eq. 10-15) -> knee levelling. This file only feeds it (sensors,
+ * state, reference, command, live params), applies safety and writes the servos.
+ * Single instance, no heap; the one clock is hal_time_us(). */
+#include "balbot.h"
+
+#include <math.h>
+#include <string.h>
+
+#include "balbot_blocks.h"
+#include "balbot_config.h"
+#include "hal.h"
+#include "link.h"
+
+#define DEG2RAD 0.017453292519943295f
+#define TRACK_RING 16u           /* future reference points kept (the host streams ahead) */
+#define MOTOR_BACKOFF_MIN 8u     /* steps without a read after a failed group read... */
+#define MOTOR_BACKOFF_MAX 200u   /* ...doubling up to 1 s at 200 Hz */
+#define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
+#define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
+#define BATTERY_TAU_S 1.0f       /* low-pass of the battery reading */
+#define BATTERY_HYST_V 0.2f      /* the low-battery flag clears this much above the limit */
+#define ALL_MOTORS ((uint8_t)((1u << HAL_NUM_MOTORS) - 1u))
+
+typedef struct {
+  uint64_t t_us; /* robot time the point refers to */
+  float q[5];    /* x_r, y_r, theta_r, v_r, w_r */
+} ref_point_t;
+
+static struct {
+  balbot_status_t st;
+  float param[BALBOT_PARAM_COUNT];
+  float state[BALBOT_STATE_N]; /* control_step's state, zeros at boot */
+  float telem[BALBOT_TELEMETRY_N];
+  uint64_t next_us;            /* scheduled start of the next control step */
+  bool started, was_driving, have_ticks;
+  int32_t ticks_prev[2];
+  /* host commands */
+  float sp_v, sp_w, sp_height;
+  ref_point_t ring[TRACK_RING];
+  unsigned ring_head, ring_count;
+  ref_point_t point;           /* reference being propagated (track: latest due one) */
+  bool have_point;
+  ref_point_t last_pushed;     /* the newest point received: onboard mode starts from it */
+  bool have_pushed;
+  /* safety */
+  bool tilt_latched, motor_latched;
+  unsigned motor_skip, motor_backoff;
+  hal_motors_t motors;         /* last good group read */
+  uint64_t overrun_until_us;
+  float battery_filt;
+  bool torque_known, wheels_cmd_on, knees_cmd_on;
+} g;
+
+static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
+static float P(unsigned id) { return g.param[id]; }
+static void set_fault(uint32_t bit, bool on) {
+  if (on) g.st.faults |= bit;
+  else g.st.faults &= ~bit;
+}
+
+void balbot_init(void) {
+  memset(&g, 0, sizeof g);
+  for (unsigned i = 0; i < BALBOT_PARAM_COUNT; ++i) g.param[i] = balbot_param_defs[i].value;
+  g.st.mode = BALBOT_MODE_IDLE;
+  g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
+  g.battery_filt = -1.0f;
+  g.motor_backoff = MOTOR_BACKOFF_MIN;
+  g.st.knee_goal[0] = g.st.knee_goal[1] = BALBOT_KNEE_ZERO_TICKS;
+  g.st.last_host_us = hal_time_us();
+  balbot_link_init();
+}
+
+/* ---- commands ---------------------------------------------------------------------- */
+
+bool balbot_set_mode(balbot_mode_t mode) {
+  if ((unsigned)mode > (unsigned)BALBOT_MODE_ONBOARD) return false;
+  g.st.last_host_us = hal_time_us();
+  set_fault(BALBOT_FAULT_HOST_TIMEOUT, false);
+  if (mode == BALBOT_MODE_IDLE) {
+    g.st.mode = BALBOT_MODE_IDLE;
+    return true;
+  }
+  const bool armed = g.st.mode != BALBOT_MODE_IDLE && !g.tilt_latched && !g.motor_latched;
+  if (!armed) {
+    /* Arming (from idle, after a tilt cutoff or a motor fault): only near upright, with
+     * fresh sensor data, every servo answering and the IMU working. */
+    const bool upright = fabsf(g.st.att[0]) < P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
+    if (!g.have_ticks || !upright) return false;
+    if (g.st.faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR | BALBOT_FAULT_IMU))
+      return false;
+    g.tilt_latched = g.motor_latched = false;
+    set_fault(BALBOT_FAULT_TILT, false);
+  }
+  if (mode == BALBOT_MODE_ONBOARD) {
+    /* Constant v_r, w_r of the last point received, propagated on board from it; without
+     * any point: stay here. */
+    if (g.have_pushed) {
+      g.point = g.last_pushed;
+    } else {
+      memset(&g.point, 0, sizeof g.point);
+      memcpy(g.point.q, g.st.pose, sizeof g.st.pose);
+      g.point.t_us = hal_time_us();
+    }
+    g.have_point = true;
+  } else if (mode == BALBOT_MODE_TRACK && g.st.mode != BALBOT_MODE_TRACK) {
+    g.have_point = false; /* wait for the first due point */
+  }
+  if (mode == BALBOT_MODE_TELEOP && g.st.mode != BALBOT_MODE_TELEOP)
+    g.sp_v = g.sp_w = 0.0f; /* never resume an old setpoint */
+  g.st.mode = (uint8_t)mode;
+  return true;
+}
+
+bool balbot_set_controller(balbot_controller_t c) {
+  if (c != BALBOT_CTRL_SMC && c != BALBOT_CTRL_LQR) return false;
+  if ((uint8_t)c != g.st.controller) g.was_driving = false; /* restart integrators */
+  g.param[BALBOT_P_CONTROLLER] = (float)c;
+  g.st.controller = (uint8_t)c;
+  return true;
+}
+
+void balbot_heartbeat(void) {
+  g.st.last_host_us = hal_time_us();
+  set_fault(BALBOT_FAULT_HOST_TIMEOUT, false);
+}
+
+bool balbot_set_setpoint(float v, float w, float height) {
+  if (!isfinite(v) || !isfinite(w) || !isfinite(height)) return false;
+  balbot_heartbeat();
+  g.sp_v = v; /* control_step clamps to max_speed / max_yaw_rate and rate-limits */
+  g.sp_w = w;
+  g.sp_height = height; /* knee_level clamps to the knee range */
+  return true;
+}
+
+bool balbot_push_reference(uint64_t t_us, const float qr[3], const float mur[2]) {
+  for (int i = 0; i < 3; ++i)
+    if (!isfinite(qr[i])) return false;
+  if (!isfinite(mur[0]) || !isfinite(mur[1])) return false;
+  balbot_heartbeat();
+  if (g.ring_count > 0) {
+    /* Points come in time order; an older one means the host restarted its stream. */
+    const ref_point_t *newest = &g.ring[(g.ring_head + g.ring_count - 1u) % TRACK_RING];
+    if (t_us <= newest->t_us) g.ring_count = 0;
+  }
+  if (g.ring_count == TRACK_RING) { /* full: the oldest queued point goes */
+    g.ring_head = (g.ring_head + 1u) % TRACK_RING;
+    g.ring_count--;
+  }
+  ref_point_t *p = &g.ring[(g.ring_head + g.ring_count) % TRACK_RING];
+  p->t_us = t_us;
+  memcpy(p->q, qr, 3 * sizeof(float));
+  memcpy(p->q + 3, mur, 2 * sizeof(float));
+  g.ring_count++;
+  g.last_pushed = *p;
+  g.have_pushed = true;
+  return true;
+}
+
+size_t balbot_param_count(void) { return BALBOT_PARAM_COUNT; }
+
+bool balbot_param_get(uint16_t id, float *value) {
+  if (id >= BALBOT_PARAM_COUNT) return false;
+  *value = g.param[id];
+  return true;
+}
+
+bool balbot_param_set(uint16_t id, float value) {
+  if (id >= BALBOT_PARAM_COUNT) return false;
+  const balbot_param_def_t *d = &balbot_param_defs[id];
+  if (!(value >= d->min && value <= d->max)) return false; /* NaN fails too */
+  if (id == BALBOT_P_CONTROLLER) {
+    if (value != 0.0f && value != 1.0f) return false;
+    return balbot_set_controller(value == 0.0f ? BALBOT_CTRL_SMC : BALBOT_CTRL_LQR);
+  }
+  g.param[id] = value;
+  return true;
+}
+
+const balbot_status_t *balbot_status(void) { return &g.st; }
+
+/* ---- sensing ----------------------------------------------------------------------- */
+
+static bool read_motors(void) {
+  /* A silent servo makes every group read wait for the bus timeout (~11 ms, two control
+   * periods): after a failure read only every motor_backoff steps (doubling, capped), so
+   * the loop keeps its rate and keeps the wheels stopped meanwhile. */
+  if (g.motor_skip > 0) {
+    g.motor_skip--;
+    return false;
+  }
+  hal_motors_t m;
+  memset(&m, 0, sizeof m);
+  const bool answered = hal_motors_read(&m) && (m.ok_mask & ALL_MOTORS) == ALL_MOTORS;
+  bool hw_err = false;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i)
+    if ((m.ok_mask >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
+  set_fault(BALBOT_FAULT_MOTOR_MISSING, !answered);
+  set_fault(BALBOT_FAULT_MOTOR_ERROR, hw_err);
+  if (!answered) {
+    g.motor_skip = g.motor_backoff;
+    g.motor_backoff = g.motor_backoff >= MOTOR_BACKOFF_MAX / 2u ? MOTOR_BACKOFF_MAX
+                                                                 : g.motor_backoff * 2u;
+    return false;
+  }
+  g.motor_backoff = MOTOR_BACKOFF_MIN;
+  g.motors = m;
+  return !hw_err;
+}
+
+static void update_battery(void) {
+  const float v = hal_battery_voltage();
+  if (g.battery_filt < 0.0f) g.battery_filt = v;
+  g.battery_filt += (v - g.battery_filt) * (BALBOT_CONTROL_T / (BATTERY_TAU_S + BALBOT_CONTROL_T));
+  g.st.battery_v = g.battery_filt;
+  const float lo = P(BALBOT_P_LOW_BATTERY_V);
+  if (g.battery_filt < lo) set_fault(BALBOT_FAULT_LOW_BATTERY, true);
+  else if (g.battery_filt > lo + BATTERY_HYST_V) set_fault(BALBOT_FAULT_LOW_BATTERY, false);
+}
+
+static void apply_torque(bool wheels, bool knees) {
+  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on) return;
+  /* Remembered only once the write went out: a failed write is retried next period. */
+  if (hal_motors_torque(wheels, knees)) {
+    g.torque_known = true;
+    g.wheels_cmd_on = wheels;
+    g.knees_cmd_on = knees;
+  }
+}
+
+/* ---- references -------------------------------------------------------------------- */
+
+/* Track mode: the latest queued point whose time has come becomes the one propagated. */
+static void track_take_due(uint64_t now) {
+  while (g.ring_count > 0 && g.ring[g.ring_head].t_us <= now) {
+    g.point = g.ring[g.ring_head];
+    g.have_point = true;
+    g.ring_head = (g.ring_head + 1u) % TRACK_RING;
+    g.ring_count--;
+  }
+}
+
+/* ref (x_r, y_r, theta_r, v_r, w_r, dt) and whether to track; false: balance in place. */
+static bool fill_reference(uint64_t now, float ref[BALBOT_REF_N]) {
+  memset(ref, 0, BALBOT_REF_N * sizeof(float));
+  if (g.st.mode == BALBOT_MODE_TRACK) {
+    track_take_due(now);
+    set_fault(BALBOT_FAULT_TRACK_STARVED, g.ring_count == 0);
+  } else {
+    set_fault(BALBOT_FAULT_TRACK_STARVED, false);
+  }
+  const bool tracking = (g.st.mode == BALBOT_MODE_TRACK || g.st.mode == BALBOT_MODE_ONBOARD) &&
+                        g.have_point;
+  if (!tracking) return false;
+  ref[BALBOT_REF_X_R] = g.point.q[0];
+  ref[BALBOT_REF_Y_R] = g.point.q[1];
+  ref[BALBOT_REF_THETA_R] = g.point.q[2];
+  ref[BALBOT_REF_V_R] = g.point.q[3];
+  ref[BALBOT_REF_W_R] = g.point.q[4];
+  /* eq. 36 is propagated exactly along the arc from the point's own time. */
+  /* (32-bit microseconds: 71 min; onboard mode re-bases every second.) */
+  const uint64_t age = now > g.point.t_us ? now - g.point.t_us : 0u;
+  ref[BALBOT_REF_DT] = (float)(uint32_t)(age > 0xFFFFFFFFu ? 0xFFFFFFFFu : age) * 1e-6f;
+  return true;
+}
+
+/* ---- the control step -------------------------------------------------------------- */
+
+static void wheels_off(bool knees_hold) {
+  apply_torque(false, knees_hold);
+  g.st.wheels_on = false;
+  g.st.wheel_goal[0] = g.st.wheel_goal[1] = 0;
+  g.was_driving = false;
+}
+
+static void copy_telemetry(void) {
+  balbot_status_t *st = &g.st;
+  const float *t = g.telem;
+  st->att[0] = t[BALBOT_TEL_PITCH];
+  st->att[1] = t[BALBOT_TEL_PITCH_RATE];
+  st->att[2] = t[BALBOT_TEL_ROLL];
+  st->att[3] = t[BALBOT_TEL_ROLL_RATE];
+  st->v = t[BALBOT_TEL_V];
+  st->yaw_rate = t[BALBOT_TEL_YAW_RATE];
+  st->pose[0] = t[BALBOT_TEL_X];
+  st->pose[1] = t[BALBOT_TEL_Y];
+  st->pose[2] = t[BALBOT_TEL_THETA];
+  st->qr[0] = t[BALBOT_TEL_X_REF];
+  st->qr[1] = t[BALBOT_TEL_Y_REF];
+  st->qr[2] = t[BALBOT_TEL_THETA_REF];
+  st->v_ref = t[BALBOT_TEL_V_REF];
+  st->w_ref = t[BALBOT_TEL_W_REF];
+  st->e[0] = t[BALBOT_TEL_E1];
+  st->e[1] = t[BALBOT_TEL_E2];
+  st->e[2] = t[BALBOT_TEL_E3];
+  st->c_theta = t[BALBOT_TEL_C_THETA];
+  st->c_y = t[BALBOT_TEL_C_Y];
+  st->knee_cmd[0] = t[BALBOT_TEL_KNEE_L];
+  st->knee_cmd[1] = t[BALBOT_TEL_KNEE_R];
+  st->s1 = t[BALBOT_TEL_S1];
+  st->s_eta = t[BALBOT_TEL_S_ETA];
+  st->lyap = t[BALBOT_TEL_LYAP];
+}
+
+static void control_step(uint64_t now) {
+  balbot_status_t *st = &g.st;
+  st->t_us = now;
+  st->steps++;
+
+  /* -- sense ---------------------------------------------------------------------- */
+  hal_imu_t imu;
+  const bool imu_ok = hal_imu_read(&imu);
+  set_fault(BALBOT_FAULT_IMU, !imu_ok);
+  const bool motors_ok = read_motors();
+  if (!motors_ok) g.motor_latched = true; /* safe stop until a host mode command re-arms */
+  update_battery();
+  if (!imu_ok || !motors_ok) {
+    /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
+     * the problem. */
+    wheels_off(st->mode != BALBOT_MODE_IDLE && motors_ok);
+    g.have_ticks = false;
+    return;
+  }
+
+  float sens[BALBOT_SENSORS_N];
+  sens[BALBOT_SENSOR_ROLL_DEG] = imu.rpy_deg[0];
+  sens[BALBOT_SENSOR_PITCH_DEG] = imu.rpy_deg[1];
+  sens[BALBOT_SENSOR_GYRO_X_RAW] = (float)imu.gyro_raw[0];
+  sens[BALBOT_SENSOR_GYRO_Y_RAW] = (float)imu.gyro_raw[1];
+  sens[BALBOT_SENSOR_GYRO_Z_RAW] = (float)imu.gyro_raw[2];
+  sens[BALBOT_SENSOR_WHEEL_VEL_L] = (float)g.motors.present_velocity[HAL_WHEEL_L];
+  sens[BALBOT_SENSOR_WHEEL_VEL_R] = (float)g.motors.present_velocity[HAL_WHEEL_R];
+  for (int i = 0; i < 2; ++i) {
+    /* Tick differences in integers (a float holds only 24 bits of a multi-turn count);
+     * unsigned arithmetic makes the +-2^31 wrap harmless. */
+    const int32_t p = g.motors.present_position[HAL_WHEEL_L + i];
+    const int32_t d = (int32_t)((uint32_t)p - (uint32_t)g.ticks_prev[i]);
+    sens[BALBOT_SENSOR_WHEEL_DTICKS_L + i] = g.have_ticks ? (float)d : 0.0f;
+    g.ticks_prev[i] = p;
+  }
+  g.have_ticks = true;
+  sens[BALBOT_SENSOR_KNEE_TICKS_L] = (float)g.motors.present_position[HAL_KNEE_L];
+  sens[BALBOT_SENSOR_KNEE_TICKS_R] = (float)g.motors.present_position[HAL_KNEE_R];
+
+  /* -- mode -> reference and command ---------------------------------------------- */
+  const bool moving_mode = st->mode == BALBOT_MODE_TELEOP || st->mode == BALBOT_MODE_TRACK ||
+                           st->mode == BALBOT_MODE_ONBOARD;
+  const uint64_t timeout_us = (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
+  if (moving_mode && now > st->last_host_us && now - st->last_host_us > timeout_us) {
+    /* Host lost: stop and balance in place; moving again needs a mode command. */
+    set_fault(BALBOT_FAULT_HOST_TIMEOUT, true);
+    st->mode = BALBOT_MODE_BALANCE;
+  }
+  float ref[BALBOT_REF_N], cmd[BALBOT_CMD_N];
+  const bool tracking = fill_reference(now, ref);
+  cmd[BALBOT_CMD_TRACK] = tracking ? 1.0f : 0.0f;
+  cmd[BALBOT_CMD_V_SP] = st->mode == BALBOT_MODE_TELEOP ? g.sp_v : 0.0f;
+  cmd[BALBOT_CMD_W_SP] = st->mode == BALBOT_MODE_TELEOP ? g.sp_w : 0.0f;
+  cmd[BALBOT_CMD_KNEE_HEIGHT] = g.sp_height;
+  /* reset: first step of a drive (boot, arming, after a stop) restarts the integrators. */
+  cmd[BALBOT_CMD_RESET] = g.was_driving ? 0.0f : 1.0f;
+
+  /* -- Fig. 2, generated ---------------------------------------------------------- */
+  float goal[BALBOT_GOAL_N];
+  balbot_control_step(sens, g.state, ref, cmd, g.param, goal, g.state, g.telem);
+  copy_telemetry();
+  if (st->mode == BALBOT_MODE_ONBOARD && g.have_point && now - g.point.t_us > REBASE_US) {
+    /* Keep dt small so float time keeps its resolution over long runs. */
+    memcpy(g.point.q, st->qr, sizeof st->qr);
+    g.point.t_us = now;
+  }
+  for (int i = 0; i < BALBOT_STATE_N; ++i)
+    if (!isfinite(g.state[i])) { /* never carry a NaN into the next period */
+      memset(g.state, 0, sizeof g.state);
+      g.was_driving = false;
+      break;
+    }
+
+  /* -- safety --------------------------------------------------------------------- */
+  if (fabsf(st->att[0]) > P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD) g.tilt_latched = true;
+  set_fault(BALBOT_FAULT_TILT, g.tilt_latched);
+  if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched) {
+    wheels_off(st->mode != BALBOT_MODE_IDLE);
+    if (st->mode != BALBOT_MODE_IDLE) {
+      const int32_t stop[2] = {0, 0};
+      (void)hal_motors_write(stop, st->knee_goal);
+    }
+    return;
+  }
+
+  /* -- write: clamp again in integers, so a bad gain or a NaN never reaches a servo --- */
+  int32_t wheel[2], knee[2];
+  for (int i = 0; i < 2; ++i) {
+    const float w = clampf(goal[BALBOT_GOAL_WHEEL_GOAL_L + i], -(float)BALBOT_WHEEL_GOAL_LIMIT,
+                           (float)BALBOT_WHEEL_GOAL_LIMIT);
+    const float k = clampf(goal[BALBOT_GOAL_KNEE_GOAL_L + i], (float)BALBOT_KNEE_GOAL_MIN,
+                           (float)BALBOT_KNEE_GOAL_MAX);
+    wheel[i] = isfinite(w) ? (int32_t)w : 0;
+    knee[i] = isfinite(k) ? (int32_t)k : st->knee_goal[i];
+  }
+  apply_torque(true, true);
+  (void)hal_motors_write(wheel, knee);
+  memcpy(st->wheel_goal, wheel, sizeof wheel);
+  memcpy(st->knee_goal, knee, sizeof knee);
+  st->wheels_on = g.wheels_cmd_on;
+  g.was_driving = true;
+}
+
+void balbot_poll(void) {
+  balbot_link_poll();
+  const uint64_t now = hal_time_us();
+  if (!g.started) {
+    g.started = true;
+    g.next_us = now;
+  }
+  if (now < g.next_us) return;
+  uint64_t start = g.next_us;
+  if (now - start >= BALBOT_CONTROL_PERIOD_US) {
+    /* A whole period missed: count it and re-phase rather than run a burst of
+     * catch-up steps on stale sensors. */
+    g.st.overruns++;
+    g.overrun_until_us = now + OVERRUN_FLAG_US;
+    start = now;
+  }
+  g.next_us = start + BALBOT_CONTROL_PERIOD_US;
+  set_fault(BALBOT_FAULT_OVERRUN, now < g.overrun_until_us);
+  control_step(now);
+  const uint64_t end = hal_time_us();
+  if (end > g.next_us) { /* this step itself ran past its period */
+    g.st.overruns++;
+    g.overrun_until_us = end + OVERRUN_FLAG_US;
+    set_fault(BALBOT_FAULT_OVERRUN, true);
+  }
+  g.st.loop_time_us = (uint32_t)(end - now);
+  if (g.st.loop_time_us > g.st.step_us_max) g.st.step_us_max = g.st.loop_time_us;
+  balbot_link_step(&g.st);
+}

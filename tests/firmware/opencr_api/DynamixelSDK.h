@@ -1,0 +1,67 @@
+/* Declarations of the DynamixelSDK (OpenCR libraries/DynamixelSDK) API balbot uses. */
+#ifndef BALBOT_TEST_DYNAMIXELSDK_H
+#define BALBOT_TEST_DYNAMIXELSDK_H
+
+#include <stdint.h>
+
+/* The real SDK headers include <algorithm>/<vector>, whose std::min/std::max declarations
+ * break on Arduino's function-like min/max macros (gcc >= 12). These two declarations break
+ * the same way, so a missing include guard fails here too (without needing libstdc++,
+ * which arm-none-eabi toolchains often lack). */
+namespace dynamixel_detail {
+template <class T> const T &min(const T &a, const T &b);
+template <class T> const T &max(const T &a, const T &b);
+}  // namespace dynamixel_detail
+
+#define COMM_SUCCESS 0
+
+namespace dynamixel {
+
+class PortHandler {
+ public:
+  static PortHandler *getPortHandler(const char *port_name);
+  virtual ~PortHandler() {}
+  virtual bool openPort() = 0;
+  virtual void closePort() = 0;
+  virtual bool setBaudRate(const int baudrate) = 0;
+};
+
+class PacketHandler {
+ public:
+  static PacketHandler *getPacketHandler(float protocol_version = 2.0);
+  virtual ~PacketHandler() {}
+  virtual int write1ByteTxRx(PortHandler *port, uint8_t id, uint16_t address, uint8_t data,
+                             uint8_t *error = 0) = 0;
+  virtual int readRx(PortHandler *port, uint8_t id, uint16_t length, uint8_t *data,
+                     uint8_t *error = 0) = 0;
+  virtual int syncReadTx(PortHandler *port, uint16_t start_address, uint16_t data_length,
+                         uint8_t *param, uint16_t param_length) = 0;
+  virtual int syncWriteTxOnly(PortHandler *port, uint16_t start_address, uint16_t data_length,
+                              uint8_t *param, uint16_t param_length) = 0;
+};
+
+class GroupSyncWrite {
+ public:
+  GroupSyncWrite(PortHandler *port, PacketHandler *ph, uint16_t start_address,
+                 uint16_t data_length);
+  bool addParam(uint8_t id, uint8_t *data);
+  bool changeParam(uint8_t id, uint8_t *data);
+  void clearParam();
+  int txPacket();
+};
+
+class GroupSyncRead {
+ public:
+  GroupSyncRead(PortHandler *port, PacketHandler *ph, uint16_t start_address,
+                uint16_t data_length);
+  bool addParam(uint8_t id);
+  void clearParam();
+  int txRxPacket();
+  bool isAvailable(uint8_t id, uint16_t address, uint16_t data_length);
+  uint32_t getData(uint8_t id, uint16_t address, uint16_t data_length);
+  bool getError(uint8_t id, uint8_t *error);
+};
+
+}  // namespace dynamixel
+
+#endif

@@ -1,0 +1,17 @@
+/* Declarations of OpenCR's IMU library class (libraries/IMU/IMU.h), members balbot uses. */
+#ifndef BALBOT_TEST_IMU_H
+#define BALBOT_TEST_IMU_H
+
+#include <Arduino.h>
+
+class cIMU {
+ public:
+  cIMU();
+  float rpy[3];          /* degrees: 0 roll, 1 pitch, 2 yaw */
+  int16_t gyroData[3];   /* raw LSB, 16.4 LSB per deg/s */
+  bool bConnected;
+  uint8_t begin(uint32_t hz = 200);
+  uint16_t update(uint32_t option = 0);
+};
+
+#endif
