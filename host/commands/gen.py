@@ -1,0 +1,53 @@
+"""`balbot gen --out DIR`: render the OpenCR Arduino sketch into DIR/balbot/.
+
+The sketch (balbot.ino + src/) holds the portable core, the controller blocks generated as
+float C from codegen/controllers.py, the protocol codec, the parameter table and constants
+from the robot description, and the OpenCR board layer. Build it with `balbot flash`
+or `arduino-cli compile --fqbn OpenCR:OpenCR:OpenCR DIR/balbot`."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from codegen import robot as robot_description
+from host.errors import BalbotError
+
+__all__ = ["add_parser", "run", "add_robot_arguments", "load_robot"]
+
+
+def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--robot", type=Path, default=None, metavar="TOML",
+                   help="robot description (default: codegen/robot.toml)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one robot parameter (repeatable), e.g. --set k_s1=0.8")
+
+
+def load_robot(args: argparse.Namespace) -> robot_description.Robot:
+    try:
+        return robot_description.load(args.robot,
+                                       robot_description.parse_overrides(args.overrides))
+    except (OSError, ValueError) as exc:  # RobotDescriptionError is a ValueError
+        raise BalbotError(str(exc)) from None
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("gen", help="generate the OpenCR sketch (DIR/balbot/)",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("build/firmware"), metavar="DIR",
+                   help="output folder; the sketch goes to DIR/balbot (default build/firmware)")
+    add_robot_arguments(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from codegen import firmware
+
+    robot = load_robot(args)
+    try:
+        sketch = firmware.render_sketch(robot, args.out)
+    except (firmware.FirmwareError, ValueError) as exc:
+        raise BalbotError(str(exc)) from None
+    print(f"balbot gen: sketch written to {sketch} (robot digest {robot.digest()})")
+    return 0
