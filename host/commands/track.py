@@ -1,0 +1,74 @@
+"""`balbot track --port P --trajectory circle --duration 30`: stream a reference trajectory
+to the robot (mode track), paced by the robot's own clock, then stop (mode balance) and
+print the same metrics as `balbot sim` (computed from the robot's telemetry)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from host.commands.info import add_port_arguments
+from host.errors import BalbotError
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("track", help="follow a reference trajectory on the robot",
+                              description=__doc__)
+    add_port_arguments(p)
+    p.add_argument("--trajectory", default="circle",
+                   help="line, circle, figure8, or a CSV file (t,v,w or x,y)")
+    p.add_argument("--duration", type=float, default=30.0, help="seconds of robot time")
+    p.add_argument("--controller", choices=("smc", "lqr"), default="smc")
+    p.add_argument("--rate", type=float, default=50.0,
+                   help="reference points per second of robot time (default 50)")
+    p.add_argument("--lookahead", type=float, default=0.15,
+                   help="how far ahead of the robot's clock points are sent, s (default 0.15)")
+    p.add_argument("--json", metavar="FILE.json", help="write the metrics here")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from codegen.robot import load
+    from hil.trajectories import TrajectoryError, make
+    from host.link import Robot, default_port
+    from host.track import track
+
+    if args.duration <= 0:
+        raise BalbotError("--duration must be positive")
+    if not 1.0 <= args.rate <= 200.0:
+        raise BalbotError("--rate must be within 1..200 points per second")
+    if not 1.0 / args.rate <= args.lookahead <= 5.0:
+        raise BalbotError(f"--lookahead must be within {1.0 / args.rate:g}..5 s "
+                          "(at least one point period)")
+    try:
+        traj = make(args.trajectory, load(), duration=args.duration + args.lookahead + 1.0)
+    except TrajectoryError as exc:
+        raise BalbotError(str(exc)) from None
+    port = default_port(args.port)
+    shown = [-1]
+
+    def progress(t: float, tel: dict) -> None:
+        if int(t) != shown[0] and sys.stderr.isatty():
+            shown[0] = int(t)
+            print(f"\rt {t:5.1f}/{args.duration:g} s  pitch {tel['pitch'] * 57.2958:+5.1f} deg"
+                  f"  e1 {tel['e1']:+.3f} m  e2 {tel['e2']:+.3f} m", end="", file=sys.stderr,
+                  flush=True)
+
+    with Robot.connect(port, timeout=args.timeout) as robot:
+        res = track(robot, traj, args.duration, rate_hz=args.rate, lookahead=args.lookahead,
+                    controller=args.controller, timeout=max(args.timeout, 1.0),
+                    progress=progress)
+    if sys.stderr.isatty():
+        print(file=sys.stderr)
+    m = dict(res.metrics, points_sent=res.points_sent, starved_frames=res.starved_frames,
+             samples=len(res.t))
+    print(json.dumps(m, indent=2))
+    if res.stopped_early:
+        print(f"stopped early: {res.stopped_early}", file=sys.stderr)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(m, indent=2) + "\n")
+        print(f"metrics: {args.json}", file=sys.stderr)
+    return 1 if m["fell"] else 0

@@ -1,0 +1,178 @@
+"""Stream a reference trajectory to the robot (mode ``track``), paced by the robot's clock.
+
+    traj = hil.trajectories.make("circle", robot_description)
+    result = track(robot, traj, duration=30.0)
+    result.metrics            # the same keys as `balbot sim` (hil.metrics.compute)
+
+The host never looks at its own clock to pace: each telemetry frame says the robot's time
+``t_us``, and :class:`Pacer` answers with the reference points due up to ``lookahead`` after
+it (``rate_hz`` points per second of robot time). So the emulator may run at any speed, and
+a slow host shows up as TRACK_STARVED on the robot, not as a distorted trajectory.
+
+Time 0 of the trajectory is ``lead`` (<= ``lookahead``) after the robot time seen when
+streaming starts; the first points go out before mode ``track`` is requested, so the robot
+is never without one.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hil import metrics as metrics_mod
+from host import protocol as P
+from host.errors import NoAnswerError
+
+__all__ = ["RobotClock", "Pacer", "TrackResult", "track"]
+
+_U32 = 1 << 32
+
+
+class RobotClock:
+    """Unwraps telemetry ``t_us`` (u32, wraps every 71.6 min) into a monotonic count."""
+
+    def __init__(self) -> None:
+        self._last: int | None = None
+        self._wraps = 0
+
+    def update(self, t_us: int) -> int:
+        if self._last is not None and t_us < self._last and self._last - t_us > _U32 // 2:
+            self._wraps += 1
+        self._last = t_us
+        return self._wraps * _U32 + t_us
+
+
+@dataclass
+class Pacer:
+    """Which reference points to send, given the robot's time (pure; robot-time ms).
+
+    Point k is the trajectory at ``k / rate_hz`` s, due at ``t0_ms + 1000 k / rate_hz``.
+    Points run to ``duration`` plus one lookahead, so the robot still has a reference
+    while the final mode change travels. Points already in the past are skipped (all but
+    the latest one: the robot needs a point at or before its present time)."""
+    at: Callable[[float], tuple[float, float, float, float, float]]
+    t0_ms: int
+    duration: float
+    rate_hz: float = 50.0
+    lookahead: float = 0.15
+    next_k: int = 0
+    sent: int = 0
+
+    def due(self, robot_ms: int) -> list[tuple[int, float, float, float, float, float]]:
+        """Points (t_ms, x, y, theta, v, w) to send now; each is returned once."""
+        horizon = robot_ms + 1000.0 * self.lookahead
+        last_k = math.floor((self.duration + self.lookahead) * self.rate_hz)
+        out = []
+        while self.next_k <= last_k:
+            t_ms = self.t_ms(self.next_k)
+            if t_ms > horizon:
+                break
+            late = self.t_ms(self.next_k + 1) <= robot_ms and self.next_k + 1 <= last_k
+            if not late:
+                tau = self.next_k / self.rate_hz
+                out.append((t_ms, *self.at(tau)))
+            self.next_k += 1
+        self.sent += len(out)
+        return out
+
+    def t_ms(self, k: int) -> int:
+        return self.t0_ms + round(1000.0 * k / self.rate_hz)
+
+    def finished(self, robot_ms: int) -> bool:
+        return robot_ms >= self.t0_ms + 1000.0 * self.duration
+
+
+@dataclass
+class TrackResult:
+    metrics: dict[str, Any]
+    t: np.ndarray                   # s since trajectory start, one per telemetry frame
+    telemetry: list[dict[str, Any]] = field(repr=False, default_factory=list)
+    points_sent: int = 0
+    starved_frames: int = 0         # frames with the TRACK_STARVED fault set (if any)
+    stopped_early: str = ""         # why, when the run ended before ``duration``
+
+
+def _is_fallen(tel: dict[str, Any], fall_rad: float) -> bool:
+    return bool(tel["faults"] & P.Fault.TILT) or abs(tel["pitch"]) > fall_rad
+
+
+def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
+          lookahead: float = 0.15, lead: float = 0.1, controller: str = "smc",
+          timeout: float = 2.0, fall_deg: float = 45.0,
+          progress: Callable[[float, dict[str, Any]], None] | None = None) -> TrackResult:
+    """Follow ``traj`` (``.at(t) -> (x, y, theta, v, w)``) for ``duration`` s of robot time;
+    always ends in mode balance. Metrics come from the frames sent while in mode track."""
+    if duration <= 0 or rate_hz <= 0 or lookahead < 1.0 / rate_hz:
+        raise ValueError("need duration > 0 and lookahead >= one point period (1/rate)")
+    clock = RobotClock()
+    tel = _next(robot, timeout)
+    now_ms = clock.update(tel["t_us"]) // 1000
+    if tel["mode"] == P.Mode.IDLE:
+        robot.set_mode("balance", controller=controller)
+    # The first point must fall within the first batch: a robot in mode track with no
+    # point ahead of it is starved.
+    lead = min(lead, lookahead)
+    pacer = Pacer(traj.at, now_ms + round(1000 * lead), duration, rate_hz, lookahead)
+    log: list[dict[str, Any]] = []
+    starved = 0
+    why = ""
+    fall_rad = math.radians(fall_deg)
+    heartbeat_ms = -math.inf
+    try:
+        for point in pacer.due(now_ms):
+            robot.send_traj_point(*point)
+        robot.set_mode("track", controller=controller)
+        while True:
+            tel = _next(robot, timeout)
+            now_ms = clock.update(tel["t_us"]) // 1000
+            for point in pacer.due(now_ms):
+                robot.send_traj_point(*point)
+            if now_ms - heartbeat_ms >= 100:      # points may not count as a heartbeat
+                robot.send_heartbeat()
+                heartbeat_ms = now_ms
+            if tel["mode"] == P.Mode.TRACK and now_ms >= pacer.t0_ms:
+                tel = dict(tel, t=(now_ms - pacer.t0_ms) / 1000.0)
+                log.append(tel)
+                starved += bool(tel["faults"] & P.Fault.TRACK_STARVED)
+                if progress is not None:
+                    progress(tel["t"], tel)
+                if _is_fallen(tel, fall_rad):
+                    why = f"fell at t = {tel['t']:.2f} s"
+                    break
+            elif log and tel["mode"] != P.Mode.TRACK:
+                why = f"the robot left mode track (now {P.enum_name('mode', tel['mode'])})"
+                break
+            if pacer.finished(now_ms):
+                break
+    except BaseException:
+        _stop(robot, controller, quiet=True)   # the original error is the one to see
+        raise
+    _stop(robot, controller)
+    if not log:
+        raise NoAnswerError("the robot never reported mode track within the run")
+    m = metrics_mod.compute(*(np.array([r[k] for r in log]) for k in (
+        "t", "pitch", "roll", "x", "y", "theta", "x_ref", "y_ref", "theta_ref")),
+        fall_deg=fall_deg)
+    if why.startswith("fell"):
+        m["fell"] = True                       # a tilt fault counts even below fall_deg
+    return TrackResult(m, np.array([r["t"] for r in log]), log, pacer.sent, starved, why)
+
+
+def _next(robot: Any, timeout: float) -> dict[str, Any]:
+    tel = robot.read_telemetry(timeout=timeout)
+    if tel is None:
+        raise NoAnswerError(f"no telemetry from the robot for {timeout:g} s")
+    return tel
+
+
+def _stop(robot: Any, controller: str, quiet: bool = False) -> None:
+    """Back to balancing in place (the robot stops where it is)."""
+    try:
+        robot.set_mode("balance", controller=controller)
+    except Exception:
+        if not quiet:
+            raise

@@ -1,0 +1,214 @@
+"""`balbot track`: pacing by robot time (pure, at any speed), then the whole run against a
+fake robot whose clock advances only when it holds a reference point for the next instant
+(lockstep: deterministic on any machine; a host that falls behind shows as starvation)."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from typing import Any
+
+import pytest
+
+from hil import metrics
+from host import protocol as P
+from host.cli import main
+from host.errors import NoAnswerError
+from host.link import Robot
+from host.track import Pacer, RobotClock, track
+from tests.host.fake_robot import FakeRobot
+
+
+class Line:
+    """x = 0.25 t along +x (a stand-in for hil.trajectories: only ``.at`` is used)."""
+
+    def at(self, t: float) -> tuple[float, float, float, float, float]:
+        return 0.25 * t, 0.0, 0.0, 0.25, 0.0
+
+
+# --- the robot clock and the pacer (pure) ----------------------------------------------------
+def test_robot_clock_unwraps_the_u32_microseconds() -> None:
+    c = RobotClock()
+    assert c.update(4_294_000_000) == 4_294_000_000
+    assert c.update(32_704) == 2**32 + 32_704
+    assert c.update(1_000_000) == 2**32 + 1_000_000
+
+
+def sent_by_time(pacer: Pacer, times: list[int]) -> list[tuple[int, int]]:
+    """(robot_ms, newest point t_ms known to the robot) after each due() call."""
+    newest, out = -1, []
+    for now in times:
+        for p in pacer.due(now):
+            assert p[0] > newest, "points go out once, in time order"
+            newest = p[0]
+        out.append((now, newest))
+    return out
+
+
+def test_pacer_keeps_points_ahead_of_the_robot_clock_but_not_too_far() -> None:
+    pacer = Pacer(Line().at, t0_ms=1000, duration=2.0, rate_hz=50, lookahead=0.15)
+    history = sent_by_time(pacer, list(range(1000, 3200, 20)))       # telemetry at 50 Hz
+    for now, newest in history:
+        if now <= 3000:
+            assert now <= newest <= now + 150
+    assert pacer.finished(3000) and not pacer.finished(2999)
+    assert pacer.sent == math.floor((2.0 + 0.15) * 50) + 1           # every point once
+
+
+def test_pacer_points_carry_the_trajectory_at_their_own_time() -> None:
+    pacer = Pacer(Line().at, t0_ms=500, duration=1.0, rate_hz=20, lookahead=0.2)
+    pts = pacer.due(500)
+    assert [p[0] for p in pts] == [500, 550, 600, 650, 700]
+    assert pts[2][1:] == pytest.approx(Line().at(0.1))
+
+
+def test_pacer_skips_points_already_past_when_the_robot_runs_ahead() -> None:
+    pacer = Pacer(Line().at, t0_ms=0, duration=10.0, rate_hz=50, lookahead=0.1)
+    pacer.due(0)
+    pts = pacer.due(5010)                                             # a 5 s jump
+    times = [p[0] for p in pts]
+    assert times[0] == 5000                                           # the latest past point
+    assert times[-1] == 5100 and len(times) == 6
+
+
+def test_pacer_is_the_same_at_any_telemetry_rate() -> None:
+    fast = Pacer(Line().at, t0_ms=0, duration=1.0, rate_hz=50, lookahead=0.15)
+    slow = Pacer(Line().at, t0_ms=0, duration=1.0, rate_hz=50, lookahead=0.15)
+    a = [p for now in range(0, 1200, 1) for p in fast.due(now)]       # 1 kHz telemetry
+    b = [p for now in range(0, 1200, 20) for p in slow.due(now)]      # 50 Hz
+    assert a == b
+
+
+# --- a lockstep fake robot --------------------------------------------------------------------
+class ClockedRobot(FakeRobot):
+    """Sends telemetry every 20 ms of its own time. In mode track it advances only once it
+    holds a point for the next instant (or after ``guard`` s of wall time: starvation)."""
+
+    STEP_US = 20_000
+
+    def __init__(self, *, start_us: int = 4_294_000_000, y_offset: float = 0.05,
+                 pitch: float = 0.02, fall_at: float | None = None, tick: bool = True,
+                 guard: float = 3.0) -> None:
+        super().__init__()
+        self.t_us = start_us            # close to the u32 wrap: the host must unwrap
+        self.y_offset, self.pitch, self.fall_at, self.tick = y_offset, pitch, fall_at, tick
+        self.guard = guard
+        self.points: list[tuple[int, float, float, float]] = []
+        self.coverage: list[tuple[int, int]] = []        # (robot ms, newest point ms)
+        self.track_since: int | None = None
+        self._cv = threading.Condition()
+        self._ticker = threading.Thread(target=self._tick_loop, daemon=True)
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        if self._ticker.is_alive():
+            self._ticker.join(timeout=5)
+        super().__exit__(*exc)
+
+    def _answer(self, frame: P.Frame) -> None:
+        super()._answer(frame)
+        if frame.name == "hello" and self.tick and not self._ticker.is_alive():
+            self._ticker.start()
+        elif frame.name == "traj_point":
+            with self._cv:
+                m = frame.msg
+                self.points.append((m.t_ms, m.x, m.y, m.theta))
+                self._cv.notify_all()
+
+    def now_ms(self) -> int:
+        return self.t_us // 1000     # unwrapped: t_us itself may pass 2**32
+
+    def _newest(self) -> int:
+        return self.points[-1][0] if self.points else -1
+
+    def _tick_loop(self) -> None:
+        while not self._stop.is_set():
+            nxt = self.t_us + self.STEP_US
+            with self._cv:
+                if self.mode == P.Mode.TRACK:
+                    self._cv.wait_for(lambda n=nxt: self._newest() >= n // 1000
+                                      or self._stop.is_set(), timeout=self.guard)
+                else:
+                    self._cv.wait(0.002)
+                if self._stop.is_set():
+                    return
+                self.t_us = nxt
+                now = self.now_ms()
+                if self.mode == P.Mode.TRACK:
+                    self.track_since = self.track_since or now
+                    self.coverage.append((now, self._newest()))
+                past = [p for p in self.points if p[0] <= now] or self.points[:1] or [
+                    (0, 0.0, 0.0, 0.0)]
+                _, xr, yr, thr = past[-1]
+            falling = (self.fall_at is not None and self.track_since is not None
+                       and now - self.track_since >= 1000 * self.fall_at)
+            self.send(P.TelemetryMsg(
+                t_us=self.t_us % 2**32, mode=self.mode, faults=P.Fault.TILT if falling else 0,
+                pitch=0.9 if falling else self.pitch, roll=0.01, x=xr, y=yr + self.y_offset,
+                theta=thr, x_ref=xr, y_ref=yr, theta_ref=thr, v=0.25, battery_mv=12000))
+
+
+def modes_sent(fake: FakeRobot) -> list[int]:
+    return [m.mode for m in fake.received if isinstance(m, P.ModeMsg)]
+
+
+def test_track_streams_ahead_of_robot_time_and_computes_the_sim_metrics() -> None:
+    with ClockedRobot() as fake, Robot.connect(fake.port, timeout=2.0) as robot:
+        res = track(robot, Line(), duration=3.0, rate_hz=50, lookahead=0.15, timeout=5.0)
+    assert modes_sent(fake) == [P.Mode.BALANCE, P.Mode.TRACK, P.Mode.BALANCE]
+    assert res.stopped_early == ""
+    in_run = [(now, newest) for now, newest in fake.coverage
+              if now <= fake.track_since + 3000]
+    assert len(in_run) >= 140
+    assert all(newest >= now for now, newest in in_run), "the robot was starved"
+    assert all(newest - now <= 150 + 20 + 20 for now, newest in in_run), "sent too far ahead"
+    assert set(metrics.KEYS) <= set(res.metrics)
+    assert res.metrics["fell"] is False
+    assert res.metrics["final_position_error_m"] == pytest.approx(0.05, abs=1e-5)
+    assert res.metrics["final_heading_error_deg"] == pytest.approx(0.0, abs=1e-6)
+    assert res.metrics["final_pitch_deg"] == pytest.approx(math.degrees(0.02), rel=1e-5)
+    assert res.metrics["max_roll_deg"] == pytest.approx(math.degrees(0.01), rel=1e-5)
+    assert res.t[-1] == pytest.approx(3.0, abs=0.021)
+
+
+def test_track_command_writes_the_metrics_json(tmp_path, capsys) -> None:
+    out = tmp_path / "m" / "track.json"
+    with ClockedRobot() as fake:
+        code = main(["track", "--port", fake.port, "--trajectory", "circle",
+                     "--duration", "2", "--json", str(out)])
+    assert code == 0
+    m = json.loads(out.read_text())
+    assert set(metrics.KEYS) <= set(m) and m["fell"] is False
+    assert m["starved_frames"] == 0 and m["samples"] >= 90
+    assert json.loads(capsys.readouterr().out) == m
+    assert modes_sent(fake)[-1] == P.Mode.BALANCE
+    # circle: the points are the lead's hil.trajectories circle (v 0.25 m/s, w 0.5 rad/s)
+    thetas = [p[3] for p in fake.points]
+    assert max(thetas) == pytest.approx(0.5 * max(p[0] - fake.points[0][0]
+                                                  for p in fake.points) / 1000, rel=0.05)
+
+
+def test_a_fall_ends_the_run_early_in_mode_balance(tmp_path) -> None:
+    out = tmp_path / "fall.json"
+    with ClockedRobot(fall_at=1.0) as fake:
+        code = main(["track", "--port", fake.port, "--trajectory", "line",
+                     "--duration", "5", "--json", str(out)])
+    assert code == 1
+    m = json.loads(out.read_text())
+    assert m["fell"] is True and m["max_pitch_deg"] == pytest.approx(math.degrees(0.9), 1e-5)
+    assert m["samples"] < 100
+    assert modes_sent(fake)[-1] == P.Mode.BALANCE
+
+
+def test_a_silent_robot_is_reported() -> None:
+    with ClockedRobot(tick=False) as fake, Robot.connect(fake.port, timeout=2.0) as robot:
+        with pytest.raises(NoAnswerError, match="no telemetry"):
+            track(robot, Line(), duration=1.0, timeout=0.3)
+
+
+def test_track_rejects_a_lookahead_shorter_than_a_point_period(capsys: Any) -> None:
+    assert main(["track", "--port", "/dev/null", "--rate", "10", "--lookahead", "0.05"]) == 2
+    assert "--lookahead must be within 0.1..5 s" in capsys.readouterr().err
