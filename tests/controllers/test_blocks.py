@@ -1,0 +1,176 @@
+"""Each controller block against what its equation says."""
+
+import math
+
+import numpy as np
+import pytest
+
+from codegen.model import reduced_model
+from codegen.units import LegGeometry, Units
+
+
+def call(f, *args):
+    out = f(*args)
+    out = out if isinstance(out, tuple) else (out,)
+    return [np.array(o).ravel() for o in out]
+
+
+def test_measure_converts_opencr_units_to_the_robot_frame(robot, blocks):
+    u = Units(robot)
+    att, wrel, dphi, knee = call(blocks["measure"], [1.0, -2.0, 164, -328, 16.4],
+                                 [10, -10], [4096, -2048], [2048, 2048 + 1024])
+    assert att[0] == pytest.approx(math.radians(-2.0))  # pitch is rpy[1]
+    assert att[1] == pytest.approx(math.radians(-20.0))  # gyro y / 16.4 LSB per deg/s
+    assert att[2] == pytest.approx(math.radians(1.0))  # roll is rpy[0]
+    assert att[3] == pytest.approx(math.radians(10.0))
+    # the right servo is mounted mirrored: its negative units are forward
+    np.testing.assert_allclose(wrel, [10 * u.vel_unit, 10 * u.vel_unit])
+    np.testing.assert_allclose(dphi, [2 * math.pi, math.pi])
+    np.testing.assert_allclose(knee, [robot["knee_nominal"], robot["knee_nominal"] + math.pi / 2])
+
+
+def test_odometry_on_a_straight_line_adds_pitch_to_the_encoder_travel(robot, blocks):
+    R = robot["wheel_radius"]
+    pose = np.zeros(3)
+    for _ in range(100):
+        pose, v, w = call(blocks["odometry"], pose, [0.01, 0.01], 0.001, [2.0, 2.0], 0.2)
+    # encoders turn with the body: ground travel = R (dphi_rel + dpitch)
+    np.testing.assert_allclose(pose, [100 * R * 0.011, 0, 0], atol=1e-12)
+    assert v[0] == pytest.approx(R * (2.0 + 0.2))
+    assert w[0] == pytest.approx(0.0)
+
+
+def test_odometry_on_an_arc_stays_on_the_circle_of_eq_19(robot, blocks):
+    R, b = robot["wheel_radius"], robot["half_track"]
+    dl, dr = 0.01, 0.02  # rad per step
+    radius = b * (dr + dl) / (dr - dl)  # eq. 19-20 with the half track b
+    pose = np.zeros(3)
+    for _ in range(400):
+        pose = call(blocks["odometry"], pose, [dl, dr], 0.0, [0, 0], 0.0)[0]
+    centre = np.array([0.0, radius])
+    assert np.hypot(*(pose[:2] - centre)) == pytest.approx(radius, rel=1e-5)
+    assert pose[2] == pytest.approx(400 * R * (dr - dl) / (2 * b))
+
+
+def test_reference_propagation_closes_a_full_circle(blocks):
+    v, w = 0.25, 0.5
+    qr = np.zeros(3)
+    n = 200
+    for _ in range(n):
+        qr = call(blocks["reference"], qr, [v, w], 2 * math.pi / w / n)[0]
+    np.testing.assert_allclose(qr[:2], [0, 0], atol=1e-12)
+    assert qr[2] == pytest.approx(2 * math.pi)
+    # straight line: w = 0 has no 0/0
+    assert call(blocks["reference"], [0, 0, 0], [1.0, 0.0], 2.0)[0].tolist() == [2.0, 0, 0]
+
+
+def test_motion_command_errors_are_in_the_robot_frame(blocks, gains):
+    # reference 1 m ahead and 0.5 m to the left of a robot heading +y
+    mu, e, lyap = call(blocks["motion_command"], [0, 0, math.pi / 2], [-0.5, 1.0, math.pi / 2],
+                       [0.25, 0.0], gains("motion"), [10, 10])
+    np.testing.assert_allclose(e, [1.0, 0.5, 0.0], atol=1e-12)
+    alpha = gains("motion")[2]
+    assert lyap[0] == pytest.approx(0.5 * (1 + 0.25 + (alpha * 0.5) ** 2))
+    assert mu[0] == pytest.approx(gains("motion")[0] * 1.0 + 0.25)  # eq. 42
+
+
+def test_motion_command_is_finite_at_the_singular_points_of_eq_42(blocks, gains):
+    g = gains("motion")
+    alpha = g[2]
+    # e3bar = 0 exactly, and 1 + alpha e1 = 0 exactly
+    for q, qr in (([0, 0, 0], [0, 0.01, -alpha * 0.01]), ([1 / alpha, 0, 0], [0, 0, 0])):
+        mu, _, _ = call(blocks["motion_command"], q, qr, [0.25, 0.3], g, [10, 10])
+        assert np.all(np.isfinite(mu))
+
+
+def _kinematic_loop(blocks, g, q0, v_r=0.25, w_r=0.5, t_end=15.0, dt=2e-3):
+    """Unicycle that executes (v_ref, w_ref) exactly (the setting of eq. 43-45)."""
+    q = np.array(q0, float)
+    qr = np.zeros(3)
+    vs = []
+    for _ in range(int(t_end / dt)):
+        mu, _, lyap = call(blocks["motion_command"], q, qr, [v_r, w_r], g, [1e3, 1e3])
+        vs.append(lyap[0])
+        q = call(blocks["reference"], q, mu, dt)[0]
+        qr = call(blocks["reference"], qr, [v_r, w_r], dt)[0]
+    return np.array(vs)
+
+
+@pytest.mark.parametrize("q0", [(0.0, -0.1, 0.0), (-0.3, 0.2, 0.4), (0.2, 0.1, -0.6)])
+def test_lyapunov_function_of_eq_44_never_increases(blocks, gains, q0):
+    V = _kinematic_loop(blocks, gains("motion"), q0)
+    assert V[-1] < 1e-3 * V[0]
+    # eq. 45: V' = -k1 e1^2 - k2 e3bar^2 <= 0 (up to the integration error of the loop)
+    assert np.max(np.diff(V)) <= 1e-9
+
+
+def test_yaw_smc_reaches_its_surface_in_finite_time(robot, blocks, gains):
+    """Reduced yaw model w' = B6 C_y (eq. 9): with the switching gain alone, eq. 27 bounds
+    the reaching time by |S(0)| / K_eta1."""
+    m = reduced_model(robot)
+    g = gains("yaw").copy()
+    g[1] = 0.0  # switching term only
+    g[2] = 1e-3  # thin boundary layer
+    w, w_ref, dt = 1.0, 0.2, 1e-4
+    s0 = abs(w - w_ref)
+    t_bound = s0 / g[0]
+    t = 0.0
+    while abs(w - w_ref) > 2e-3 and t < 2 * t_bound:
+        c_y, _ = call(blocks["yaw_smc"], w, [w_ref, 0.0], g)
+        w += dt * m.B6 * c_y[0]
+        t += dt
+    assert t <= t_bound * 1.01
+
+
+def test_balance_smc_reaches_its_surface_in_finite_time(robot, blocks, gains):
+    """On the nominal reduced model (eq. 8) with torque input, S1 obeys
+    S1' = -K_s1 sat(S1/phi) - K_s2 S1 (eq. 33), so |S1| reaches the layer by |S1(0)|/K_s1."""
+    m = reduced_model(robot)
+    g = gains("balance").copy()
+    g[4] = 0.0  # K_s2 off: the switching gain alone must do it
+    g[5] = 1e-3  # boundary layer
+    x = np.array([0.05, 0.0, 0.0])  # pitch, pitch rate, v
+    z, dt, t = 0.0, 1e-4, 0.0
+    _, _, s = call(blocks["balance_smc"], x, [0.0, 0.0], z, g)
+    t_bound = abs(s[0]) / g[3]
+    while abs(s[0]) > 2e-3 and t < 2 * t_bound:
+        c, _, s = call(blocks["balance_smc"], x, [0.0, 0.0], z, g)
+        al, wa, v = x
+        x = x + dt * np.array([wa, m.A43 * math.sin(al) + m.B4 * c[0],
+                               m.A23 * math.sin(al) + m.B2 * c[0]])
+        z += dt * v  # the speed integral at this step size (the block's z_next is per T)
+        t += dt
+    assert t <= t_bound * 1.01
+
+
+def test_torque_to_speed_integrates_each_mode_with_its_own_inertia(robot, blocks):
+    m = reduced_model(robot)
+    R, b = robot["wheel_radius"], robot["half_track"]
+    T = 1 / robot["control_rate_hz"]
+    u = Units(robot)
+    w, goal = call(blocks["torque_to_speed"], [0.1, 0.0], [1.0, 1.0])
+    np.testing.assert_allclose(w, 1.0 + T * 0.05 / m.j_common(R))  # eq. 14-15, tau = C/2
+    w, goal = call(blocks["torque_to_speed"], [0.0, 0.02], [0.0, 0.0])
+    np.testing.assert_allclose(w, [-T * 0.01 / m.j_differential(R, b),
+                                   T * 0.01 / m.j_differential(R, b)])
+    # the effective inertias are not the wheel's own (the trap of eq. 14-15)
+    assert m.j_common(R) == pytest.approx(1 / (2 * (m.B2 / R - m.B4)))
+    assert m.j_differential(R, b) == pytest.approx(R**2 * m.I_psi / (2 * b**2))
+    w, goal = call(blocks["torque_to_speed"], [1e3, 0.0], [0.0, 0.0])
+    np.testing.assert_allclose(w, u.vel_limit)
+    np.testing.assert_allclose(goal, [robot["velocity_limit_units"],
+                                      -robot["velocity_limit_units"]])
+
+
+def test_knee_levelling_shortens_the_high_side_and_respects_the_geometry(robot, blocks, gains):
+    leg = LegGeometry(robot)
+    g = gains("knee")
+    dl, knee, goal = call(blocks["knee_level"], [0, 0, math.radians(2), 0], 0.0, 0.01, g)
+    assert dl[0] < 0  # left side high (roll > 0): left leg shorter than right
+    l_l, l_r = (float(leg.length(k)) for k in knee)
+    assert l_l - l_r == pytest.approx(dl[0], abs=1e-9)
+    assert (l_l + l_r) / 2 == pytest.approx(float(leg.nominal) + 0.01, abs=1e-9)
+    u = Units(robot)
+    np.testing.assert_allclose(goal, np.floor(u.knee_ticks(knee) + 0.5))
+    dl, _, _ = call(blocks["knee_level"], [0, 0, 1.0, 0], g[2] * 0.999, 0.0, g)
+    assert abs(dl[0]) <= g[2] + 1e-12  # anti-windup clamp

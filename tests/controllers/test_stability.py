@@ -1,0 +1,33 @@
+"""Closed-loop stability of the sampled loop (real plant, latency, control_step), linearised.
+
+The gains in robot.toml are checked here rather than tuned by hand alone."""
+
+import pytest
+
+from codegen.model import reduced_model
+from codegen.stability import spectral_radius
+
+
+@pytest.mark.parametrize("controller", [0, 1], ids=["smc", "lqr"])
+def test_nominal_gains_give_a_stable_loop(robot, controller):
+    assert spectral_radius(robot, params={"controller": controller}) < 1.0
+
+
+def test_loop_stays_stable_with_a_heavier_taller_body(robot):
+    plant = robot.with_overrides({"body_mass": robot["body_mass"] * 1.3,
+                                  "com_height": robot["com_height"] * 1.2})
+    assert spectral_radius(robot, plant) < 1.0
+
+
+def test_sliding_surface_weights_beyond_the_zero_dynamics_bound_destabilise(robot):
+    """On S1 = 0 the remaining dynamics are stable only for 0 < r2/r1 < -B4/B2."""
+    m = reduced_model(robot)
+    bound = -m.B4 / m.B2 * robot["r1"]
+    assert robot["r2"] < bound
+    assert spectral_radius(robot, params={"r2": 0.95 * bound}) < 1.0
+    assert spectral_radius(robot, params={"r2": 1.2 * bound}) > 1.0
+
+
+def test_too_large_a_speed_integral_destabilises(robot):
+    assert spectral_radius(robot, params={"k_i_speed": 1.0}) < 1.0
+    assert spectral_radius(robot, params={"k_i_speed": 5.0}) > 1.0
