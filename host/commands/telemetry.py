@@ -98,6 +98,6 @@ def _summary(console: Console, frames: int, stats: LinkStats, record: Path | Non
     style = "yellow" if lost or bad or stats.telemetry_overflow else "green"
     console.print(f"[{style}]{frames} telemetry frames{where}; {lost} frames missing by "
                   f"sequence number, {bad} bad frames ({stats.crc_errors} CRC), "
-                  f"{stats.telemetry_overflow} dropped by a full host queue[/]")
+                  f"{stats.telemetry_overflow} dropped by a full host queue[/]", soft_wrap=True)
     sys.stderr.flush()
     time.sleep(0)   # let rich finish writing before the process exits

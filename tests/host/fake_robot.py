@@ -21,11 +21,13 @@ from host import protocol as P
 class FakeRobot:
     def __init__(self, *, spec_hash: int = P.SPEC_HASH, version: int = P.PROTOCOL_VERSION,
                  silent: bool = False, telemetry_after_hello: int = 0,
-                 skip_seq_every: int = 0, garbage_hello_reply: bool = False) -> None:
+                 skip_seq_every: int = 0, garbage_hello_reply: bool = False,
+                 refuse_sets: bool = False) -> None:
         self.spec_hash, self.version, self.silent = spec_hash, version, silent
         self.telemetry_after_hello = telemetry_after_hello
         self.skip_seq_every = skip_seq_every
         self.garbage_hello_reply = garbage_hello_reply
+        self.refuse_sets = refuse_sets
         self.params = [[t.name, t.value, t.min, t.max]
                        for t in robot_description.load().tunables()]
         self.mode = 0
@@ -116,6 +118,10 @@ class FakeRobot:
                                     reason="no such param"))
                 return
             _, _, lo, hi = self.params[m.id]
+            if self.refuse_sets:
+                self.send(P.NackMsg(msg_id=m.ID, seq=frame.seq, code=P.NackCode.REFUSED,
+                                    reason="not while balancing"))
+                return
             if not lo <= m.value <= hi:
                 self.send(P.NackMsg(msg_id=m.ID, seq=frame.seq, code=P.NackCode.OUT_OF_RANGE,
                                     reason=f"outside [{lo:g}, {hi:g}]"))
