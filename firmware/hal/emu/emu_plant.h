@@ -9,6 +9,9 @@
 #define EMU_PLANT_NNOISE 5
 
 int emu_plant_nx(void);
+extern const double emu_plant_x0[];       /* initial_state(robot) */
+extern const unsigned emu_plant_dt_us;     /* 1e6 / plant_rate_hz */
+extern const unsigned emu_plant_latency_us;/* [sim] actuation_latency */
 /* One plant step of dt = 1 / plant_rate_hz: x_next = plant_step(x, u, d). */
 int emu_plant_step(const double *x, const double *u, const double *d, double *x_next);
 int emu_plant_sensors(const double *x, const double *u, const double *d, const double *noise,
