@@ -354,9 +354,12 @@ class Robot:
         raise ParamError(f"unknown parameter {name!r}{hint}")
 
     # --- telemetry ---------------------------------------------------------------------
-    def read_telemetry(self, timeout: float | None = 0.5) -> dict[str, Any] | None:
+    def read_telemetry(self, timeout: float | None = 0.5, *,
+                       latest: bool = False) -> dict[str, Any] | None:
         """Next telemetry frame as a dict (spec fields + ``seq`` and ``host_time``, the
-        host's monotonic receive time in s), or None on timeout. In order, none skipped."""
+        host's monotonic receive time in s), or None on timeout. In order, none skipped;
+        with ``latest=True`` the newest frame, older queued ones discarded (for a display
+        or a teleop loop that only needs the current state)."""
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
             while not self._telemetry:
@@ -365,6 +368,10 @@ class Robot:
                 if left is not None and left <= 0:
                     return None
                 self._cond.wait(left)
+            if latest:
+                tel = self._telemetry[-1]
+                self._telemetry.clear()
+                return tel
             return self._telemetry.popleft()
 
     def telemetry(self, duration: float | None = None,

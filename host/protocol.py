@@ -58,22 +58,16 @@ class FrameError(ValueError):
 # --- framing ------------------------------------------------------------------------------
 
 def cobs_encode(data: bytes) -> bytes:
-    """COBS without the delimiter; the same block splitting as the C encoder."""
-    out = bytearray(b"\x00")
-    code_at, code = 0, 1
-    for b in data:
-        if b == 0:
-            out[code_at] = code
-            code_at, code = len(out), 1
-            out.append(0)
-        else:
-            out.append(b)
-            code += 1
-            if code == 0xFF:
-                out[code_at] = code
-                code_at, code = len(out), 1
-                out.append(0)
-    out[code_at] = code
+    """COBS without the delimiter; the same block splitting as the C encoder (a run of
+    254 non-zero bytes closes a 0xFF block, and the next block starts after it)."""
+    out = bytearray()
+    for block in data.split(b"\x00"):
+        while len(block) >= 254:
+            out.append(0xFF)
+            out += block[:254]
+            block = block[254:]
+        out.append(len(block) + 1)
+        out += block
     return bytes(out)
 
 

@@ -5,6 +5,7 @@ Backends (emit_c, emit_py) and the host codec read only this; none re-reads the 
 
 from __future__ import annotations
 
+import binascii
 from dataclasses import dataclass, field
 
 __all__ = ["TYPES", "WireType", "Field", "Message", "EnumValue", "Enum", "Protocol",
@@ -168,13 +169,9 @@ def cobs_max_len(n: int) -> int:
 
 
 def crc16(data: bytes | bytearray, crc: int = 0xFFFF) -> int:
-    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor)."""
-    for b in data:
-        crc ^= b << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else crc << 1
-        crc &= 0xFFFF
-    return crc
+    """CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection, no final xor).
+    binascii.crc_hqx is exactly this polynomial and bit order, in C."""
+    return binascii.crc_hqx(data, crc)
 
 
 def crc_extra(name: str, fields: list[tuple[str, str]]) -> int:

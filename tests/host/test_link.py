@@ -166,6 +166,14 @@ def test_telemetry_arrives_in_order_with_seq_and_gaps_are_counted() -> None:
         assert r.read_telemetry(timeout=0.05) is None
 
 
+def test_latest_telemetry_skips_to_the_newest_frame(robot: Robot, fake: FakeRobot) -> None:
+    fake.send_telemetry(5)
+    fake.send(P.AckMsg(msg_id=0, seq=0))     # a marker: once it is seen, all 5 have arrived
+    robot._wait_reply(lambda f: f.name == "ack", 2.0)
+    assert robot.read_telemetry(timeout=1.0, latest=True)["t_us"] == 4 * 20000
+    assert robot.read_telemetry(timeout=0.05) is None
+
+
 def test_telemetry_iterator_raises_when_the_robot_falls_silent(robot: Robot,
                                                                fake: FakeRobot) -> None:
     fake.send_telemetry(3)
