@@ -213,6 +213,7 @@ class Robot:
         self._write(b"\x00")    # a bare delimiter flushes whatever half frame the robot holds
         deadline = time.monotonic() + timeout
         hello = P.HelloMsg(protocol_version=P.PROTOCOL_VERSION, spec_hash=P.SPEC_HASH)
+        self._discard(lambda f: f.name == "hello_reply")
         reply = None
         while reply is None and time.monotonic() < deadline:
             self._send(hello)
@@ -312,15 +313,27 @@ class Robot:
         value = float(value)
         if not math.isfinite(value) or not p.min <= value <= p.max:
             raise ParamError(f"{name} = {value:g} is outside its bounds [{p.min:g}, {p.max:g}]")
+        def is_value(f: P.Frame) -> bool:
+            return f.name == "param_value" and f.msg.id == p.id
+
+        self._discard(is_value)            # an older param_value must not pass for the new one
         seq = self._send(P.ParamSetMsg(id=p.id, value=value))
         try:
             self._await_ack(P.ParamSetMsg.ID, seq, timeout, f"param_set {name}")
         except CommandRefused as exc:
             raise ParamError(f"the robot refused {name} = {value:g}: {exc.code}: {exc.reason} "
                              "(value unchanged)") from None
-        return self._param_get_id(p.id, timeout)
+        # The robot follows its ack with the param_value, unless its reply budget for that
+        # control period was spent: then ask.
+        frame = self._wait_reply(is_value, min(timeout, 0.2))
+        if frame is None:
+            return self._param_get_id(p.id, timeout)
+        info = _param_info(frame.msg)
+        self._params[info.name] = info
+        return info
 
     def _param_get_id(self, pid: int, timeout: float) -> ParamInfo:
+        self._discard(lambda f: f.name == "param_value" and f.msg.id == pid)
         seq = self._send(P.ParamGetMsg(id=pid))
         frame = self._wait_reply(
             lambda f: (f.name == "param_value" and f.msg.id == pid)
@@ -427,6 +440,12 @@ class Robot:
                 if left <= 0:
                     return None
                 self._cond.wait(left)
+
+    def _discard(self, match: Callable[[P.Frame], bool]) -> None:
+        """Drop queued replies a new request would otherwise mistake for its answer."""
+        with self._cond:
+            for frame in [f for f in self._replies if match(f)]:
+                self._replies.remove(frame)
 
     def _check_reader(self) -> None:
         if self._reader_error is not None:

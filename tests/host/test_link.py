@@ -130,6 +130,12 @@ def test_robot_nack_leaves_the_value_and_says_why(robot: Robot, fake: FakeRobot)
     assert robot.param_get("k_alpha").value == fake.params[pid][1] != 20.0
 
 
+def test_repeated_sets_never_return_a_stale_value(robot: Robot) -> None:
+    for value in (1.0, 2.0, 3.0, 2.5):
+        assert robot.param_set("k_alpha", value).value == value
+        assert robot.param_get("k_alpha").value == value
+
+
 def test_unknown_param_suggests_a_close_name(robot: Robot) -> None:
     with pytest.raises(ParamError, match=r"unknown parameter 'k_alfa'; did you mean k_alpha"):
         robot.param_set("k_alfa", 1.0)
