@@ -9,6 +9,7 @@ change only the simulated robot (that mismatch is what makes the simulation hone
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -75,11 +76,14 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     T = 1.0 / nominal["control_rate_hz"]
     dtp = 1.0 / plant_robot["plant_rate_hz"]
     sub = int(round(T / dtp))
-    latency = int(round(plant_robot["actuation_latency"] / dtp))
-    if not 0 <= latency <= sub:
-        raise ValueError("actuation_latency must be within one control period")
-    # One control period of plant steps in one call: the previous goal until the latency
-    # has passed, then the new one.
+    latency_steps = int(round(plant_robot["actuation_latency"] / dtp))
+    if latency_steps < 0:
+        raise ValueError("actuation_latency must not be negative")
+    # A goal computed at period k reaches the plant latency_steps plant steps later: whole
+    # periods of delay go through a FIFO, the remainder splits one period in two.
+    delay_periods, latency = divmod(latency_steps, sub)
+    # One control period of plant steps in one call: the older goal until the latency
+    # has passed, then the newer one.
     xs, u_old, u_new, ds = (ca.MX.sym(n, k) for n, k in
                             (("x", NX), ("u_old", 4), ("u_new", 4), ("d", 5)))
     xp = xs
@@ -95,7 +99,9 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     rng = np.random.default_rng(cfg.seed)
     state = np.zeros(len(ctl.STATE))
     state[:3] = x[:3]  # the robot is told its start pose; odometry carries it from there
-    u_applied = np.array([0.0, 0.0, nominal["knee_zero_ticks"], nominal["knee_zero_ticks"]])
+    u_rest = np.array([0.0, 0.0, nominal["knee_zero_ticks"], nominal["knee_zero_ticks"]])
+    fifo = deque([u_rest] * (delay_periods + 1), maxlen=delay_periods + 1)
+    u_applied = u_rest
     ticks_prev: np.ndarray | None = None
 
     t_log = np.zeros(n_ctrl)
@@ -123,8 +129,9 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
             t_log, truth_log, ref_log = t_log[:k + 1], truth_log[:k + 1], ref_log[:k + 1]
             tel_log, goal_log = tel_log[:k + 1], goal_log[:k + 1]
             break
-        x = np.array(period(x, u_applied, goal, d)).ravel()
-        u_applied = goal
+        fifo.append(goal)
+        u_old, u_applied = u_applied, fifo[0]
+        x = np.array(period(x, u_old, u_applied, d)).ravel()
         if progress and k % 200 == 0:
             progress(t)
     wall = time.perf_counter() - wall0
