@@ -61,8 +61,8 @@ def run() -> dict[str, float | int]:
     out["smc_mismatch_survived"] = survived["smc"]
     out["lqr_mismatch_survived"] = survived["lqr"]
     out["mismatch_scenarios"] = len(MISMATCH)
-    circle = [m for c, t, label, m in results if c == "smc" and t == "circle" and label == "nominal"]
-    out["sim_realtime_factor"] = round(circle[0]["realtime_factor"], 2)
+    smc_circle = table[("nominal", "circle")]["smc"]
+    out["sim_realtime_factor"] = round(smc_circle["realtime_factor"], 2)
     report = Path("build/controller_comparison.md")
     report.parent.mkdir(parents=True, exist_ok=True)
     report.write_text(
