@@ -383,7 +383,12 @@ class Emulator:
                 self._rebase()
                 return {"ok": True, "t_us": w.t_us}
             if cmd == "run_until":   # while paused: run to t_us, then report "reached"
-                self._step_target = int(req["t_us"])
+                target = int(req["t_us"])
+                self._read_host()    # bytes the host wrote before asking arrive first
+                if target <= w.t_us:
+                    self._send(c, {"ok": True, "t_us": w.t_us})
+                    return {"event": "reached", "t_us": w.t_us}
+                self._step_target = target
                 return {"ok": True, "t_us": w.t_us}
             if cmd == "speed":
                 self.speed = parse_speed(str(req["value"]))

@@ -41,6 +41,7 @@ class TruthClient:
         self.timeout = timeout
         self._buf = b""
         self._events: deque[dict[str, Any]] = deque()
+        self.kept: list[dict[str, Any]] = []   # records that arrived while stepping
 
     def close(self) -> None:
         self.sock.close()
@@ -116,6 +117,28 @@ class TruthClient:
             yield msg
             if until_us is not None and msg["t_us"] >= until_us:
                 return
+
+    def pause(self) -> int:
+        return int(self.request("pause")["t_us"])
+
+    def resume(self) -> int:
+        return int(self.request("resume")["t_us"])
+
+    def step_to(self, t_us: int, wall_timeout: float = 60.0) -> int:
+        """While paused: run the emulator to robot time t_us; returns the time reached.
+        Records streamed meanwhile (after :meth:`subscribe`) collect in ``kept``."""
+        self.request("run_until", t_us=int(t_us))
+        deadline = time.monotonic() + wall_timeout
+        while True:
+            while self._events:
+                msg = self._events.popleft()
+                if msg.get("event") == "reached":
+                    return int(msg["t_us"])
+                self.kept.append(msg)
+            msg = self._line(max(0.0, deadline - time.monotonic()))
+            if msg is None:
+                raise EmulatorError(f"run_until {t_us}: not reached in {wall_timeout} s")
+            self._events.append(msg)
 
     def wait_until(self, t_us: int, wall_timeout: float = 120.0) -> dict[str, Any]:
         """Block until robot time t_us (the emulator keeps its pace); returns that record."""

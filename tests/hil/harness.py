@@ -1,0 +1,115 @@
+"""HIL test harness: one `balbot emulate` process, driven in lockstep from the test.
+
+The emulator starts paused; :meth:`Session.step` runs it to a robot time and waits. Host
+calls that wait for a reply (connect, set_mode, param_set) run in a thread while the test
+steps the emulator in small increments (:meth:`Session.call`), so no test depends on how
+fast this machine is: everything is measured in robot time (telemetry ``t_us``, truth
+records), and wall-clock timeouts are only guards against a hang.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+from hil.truth import EmulatorProcess, TruthClient
+from host.link import Robot
+
+T = TypeVar("T")
+
+__all__ = ["Session", "deg"]
+
+
+def deg(rad: float) -> float:
+    return math.degrees(rad)
+
+
+class Session:
+    def __init__(self, lib: Path, *, seed: int = 1, faults: Sequence[str] = (),
+                 extra: Sequence[str] = (), record_every_us: int = 5000) -> None:
+        self.emu = EmulatorProcess(speed="max", seed=seed, faults=faults, lib=lib,
+                                   extra=["--paused", *extra]).start()
+        assert self.emu.truth is not None
+        self.truth: TruthClient = self.emu.truth
+        self.t_us = self.truth.t_us()
+        self.truth.subscribe(record_every_us)
+        self.robot: Robot | None = None
+        self.telemetry: list[dict[str, Any]] = []
+
+    def close(self) -> str:
+        if self.robot is not None:
+            self.robot.close()
+            self.robot = None
+        return self.emu.stop()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # time ---------------------------------------------------------------------------------
+    def step(self, dt_s: float) -> int:
+        self.t_us = self.truth.step_to(self.t_us + int(round(dt_s * 1e6)))
+        return self.t_us
+
+    def run(self, seconds: float, each: Callable[[int], None] | None = None,
+            period_s: float = 0.02) -> None:
+        """Run ``seconds`` of robot time; ``each(t_us)`` (e.g. send a setpoint) every
+        ``period_s`` of robot time, before the step."""
+        end = self.t_us + int(round(seconds * 1e6))
+        while self.t_us < end:
+            if each is not None:
+                each(self.t_us)
+            self.step(min(period_s, (end - self.t_us) * 1e-6))
+        self.drain()
+
+    def call(self, fn: Callable[..., T], *args: Any, step_s: float = 0.005,
+             wall_timeout: float = 60.0, **kw: Any) -> T:
+        """``fn(*args)`` in a thread while the emulator advances ``step_s`` at a time."""
+        box: dict[str, Any] = {}
+
+        def target() -> None:
+            try:
+                box["value"] = fn(*args, **kw)
+            except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread
+                box["error"] = exc
+
+        th = threading.Thread(target=target, daemon=True)
+        th.start()
+        deadline = time.monotonic() + wall_timeout
+        while th.is_alive():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{fn} did not return within {wall_timeout} s (wall)")
+            self.step(step_s)
+            th.join(0.0005)
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
+
+    # host side ----------------------------------------------------------------------------
+    def connect(self) -> Robot:
+        self.robot = self.call(Robot.connect, self.emu.port, timeout=5.0)
+        return self.robot
+
+    def drain(self, settle_s: float = 0.05) -> list[dict[str, Any]]:
+        """Collect the telemetry the host has received (waits ``settle_s`` wall for frames
+        still in the pty)."""
+        assert self.robot is not None
+        time.sleep(settle_s)
+        while (tel := self.robot.read_telemetry(timeout=0.0)) is not None:
+            self.telemetry.append(tel)
+        return self.telemetry
+
+    def records(self) -> list[dict[str, Any]]:
+        """Truth records (robot time order) streamed so far."""
+        out = [r for r in self.truth.kept if r.get("event") == "record"]
+        return out
+
+    def record_at(self, t_us: int) -> dict[str, Any]:
+        recs = self.records()
+        return min(recs, key=lambda r: abs(r["t_us"] - t_us))
