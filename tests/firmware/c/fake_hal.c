@@ -1,0 +1,78 @@
+#include "fake_hal.h"
+
+#include <string.h>
+
+fake_hal_t fake;
+
+void fake_reset(void) {
+  memset(&fake, 0, sizeof fake);
+  fake.now_us = 1000000u;
+  fake.imu_ok = true;
+  fake.motors.ok_mask = 0x0Fu;
+  for (int i = 0; i < 2; ++i) fake.motors.present_position[HAL_KNEE_L + i] = 2048;
+  fake.tx_free = 2048;
+  fake.battery_v = 12.0f;
+}
+
+void fake_rx_push(const uint8_t *b, size_t n) {
+  memcpy(fake.rx + fake.rx_len, b, n);
+  fake.rx_len += n;
+}
+
+void fake_set_pitch_deg(float deg) { fake.imu.rpy_deg[1] = deg; }
+
+uint64_t hal_time_us(void) { return fake.now_us; }
+
+bool hal_imu_read(hal_imu_t *out) {
+  fake.now_us += fake.imu_cost_us;
+  *out = fake.imu;
+  return fake.imu_ok;
+}
+
+bool hal_motors_read(hal_motors_t *out) {
+  fake.motor_reads++;
+  *out = fake.motors;
+  const bool all = (fake.motors.ok_mask & 0x0Fu) == 0x0Fu;
+  if (!all) fake.now_us += fake.failed_read_cost_us;
+  return all;
+}
+
+bool hal_motors_write(const int32_t wheel[2], const int32_t knee[2]) {
+  fake.motor_writes++;
+  for (int i = 0; i < 2; ++i) {
+    fake.wheel_goal[i] = wheel[i];
+    fake.knee_goal[i] = knee[i];
+    const int32_t a = wheel[i] < 0 ? -wheel[i] : wheel[i];
+    if (!fake.wheels_on && a > fake.max_abs_wheel_goal_while_off)
+      fake.max_abs_wheel_goal_while_off = a;
+  }
+  return true;
+}
+
+bool hal_motors_torque(bool wheels_on, bool knees_on) {
+  fake.torque_calls++;
+  fake.wheels_on = wheels_on;
+  fake.knees_on = knees_on;
+  return true;
+}
+
+size_t hal_serial_read(uint8_t *buf, size_t max) {
+  size_t n = fake.rx_len - fake.rx_pos;
+  if (n > max) n = max;
+  memcpy(buf, fake.rx + fake.rx_pos, n);
+  fake.rx_pos += n;
+  return n;
+}
+
+size_t hal_serial_write(const uint8_t *buf, size_t len) {
+  size_t n = len <= fake.tx_free ? len : fake.tx_free;
+  if (n < len) fake.partial_writes++;
+  if (fake.tx_len + n > sizeof fake.tx) n = 0;
+  memcpy(fake.tx + fake.tx_len, buf, n);
+  fake.tx_len += n;
+  return n;
+}
+
+size_t hal_serial_tx_free(void) { return fake.tx_free; }
+
+float hal_battery_voltage(void) { return fake.battery_v; }

@@ -1,0 +1,32 @@
+/* A scriptable HAL for host tests of the balbot core: simulated clock, IMU, servos and a
+ * serial link whose TX space the test controls. */
+#ifndef BALBOT_FAKE_HAL_H
+#define BALBOT_FAKE_HAL_H
+
+#include "hal.h"
+
+typedef struct {
+  uint64_t now_us;
+  uint64_t imu_cost_us;        /* simulated time one hal_imu_read takes */
+  uint64_t failed_read_cost_us;/* ... one hal_motors_read with a silent servo (bus timeout) */
+  hal_imu_t imu;
+  bool imu_ok;
+  hal_motors_t motors;         /* what a read returns (ok_mask decides who answers) */
+  uint32_t motor_reads, motor_writes, torque_calls;
+  int32_t wheel_goal[2], knee_goal[2];
+  bool wheels_on, knees_on;
+  int32_t max_abs_wheel_goal_while_off; /* goals written while wheel torque was off */
+  uint8_t rx[4096];
+  size_t rx_len, rx_pos;
+  uint8_t tx[1 << 17];
+  size_t tx_len, tx_free;      /* tx_free: bytes the USB buffer accepts right now */
+  size_t partial_writes;       /* writes accepted only in part (must stay 0) */
+  float battery_v;
+} fake_hal_t;
+
+extern fake_hal_t fake;
+void fake_reset(void);                       /* upright, still, every servo answering */
+void fake_rx_push(const uint8_t *b, size_t n);
+void fake_set_pitch_deg(float deg);
+
+#endif

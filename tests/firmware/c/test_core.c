@@ -1,0 +1,406 @@
+/* Host tests of the balbot core (safety, modes, loop timing, link) against the fake HAL.
+ * `test_core --list` names the tests; `test_core NAME` runs one (exit 0 = pass). Time is
+ * the fake's simulated clock only: nothing depends on this machine's speed. */
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#include "balbot.h"
+#include "balbot_config.h"
+#include "balbot_proto.h"
+#include "fake_hal.h"
+#include "link.h"
+
+static int failures;
+#define CHECK(cond, ...)                                              \
+  do {                                                                \
+    if (!(cond)) {                                                    \
+      failures++;                                                     \
+      fprintf(stderr, "%s:%d: CHECK(%s) failed: ", __FILE__, __LINE__, #cond); \
+      fprintf(stderr, __VA_ARGS__);                                   \
+      fprintf(stderr, "\n");                                          \
+    }                                                                 \
+  } while (0)
+
+#define PERIOD BALBOT_CONTROL_PERIOD_US
+static const balbot_status_t *st;
+
+/* Poll every 1 ms of simulated time for `us`. */
+static void run_for(uint64_t us) {
+  const uint64_t end = fake.now_us + us;
+  while (fake.now_us < end) {
+    balbot_poll();
+    fake.now_us += 1000u;
+  }
+}
+
+static void boot(void) {
+  fake_reset();
+  balbot_init();
+  st = balbot_status();
+  run_for(20000); /* a few sensed steps so arming is possible */
+}
+
+static void arm(balbot_mode_t mode) {
+  CHECK(balbot_set_mode(mode), "arming refused (faults 0x%x)", (unsigned)st->faults);
+  run_for(2 * PERIOD);
+}
+
+/* ---- tilt cutoff ------------------------------------------------------------------ */
+
+static void tilt_cutoff_turns_wheel_torque_off_within_one_period(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  CHECK(fake.wheels_on, "wheels not on after arming");
+  fake_set_pitch_deg(40.0f); /* beyond tilt_cutoff_deg = 35 */
+  const uint64_t t0 = fake.now_us;
+  while (fake.wheels_on && fake.now_us - t0 <= PERIOD + 1000u) {
+    balbot_poll();
+    fake.now_us += 100u;
+  }
+  CHECK(!fake.wheels_on, "wheel torque still on one period after the tilt");
+  CHECK(st->faults & BALBOT_FAULT_TILT, "no tilt fault");
+  run_for(200000);
+  CHECK(!fake.wheels_on && fake.max_abs_wheel_goal_while_off == 0,
+        "wheels re-enabled or driven while tilted");
+  CHECK(fake.knees_on, "knees should keep holding after a tilt cutoff");
+}
+
+static void rearm_needs_upright_and_a_mode_command(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake_set_pitch_deg(-50.0f);
+  run_for(3 * PERIOD);
+  fake_set_pitch_deg(10.0f); /* below the cutoff, above rearm_tilt_deg = 3 */
+  run_for(100000);
+  CHECK(!fake.wheels_on, "re-armed by itself at 10 deg");
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "mode command accepted at 10 deg");
+  fake_set_pitch_deg(1.0f);
+  run_for(100000);
+  CHECK(!fake.wheels_on, "re-armed without a mode command");
+  CHECK(st->faults & BALBOT_FAULT_TILT, "tilt fault cleared without a mode command");
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "mode command refused near upright");
+  run_for(2 * PERIOD);
+  CHECK(fake.wheels_on, "wheels not on after re-arming");
+  CHECK(!(st->faults & BALBOT_FAULT_TILT), "tilt fault still set after re-arming");
+}
+
+/* ---- host watchdog ---------------------------------------------------------------- */
+
+static void host_silence_stops_and_balances_in_place(void) {
+  boot();
+  arm(BALBOT_MODE_TELEOP);
+  CHECK(balbot_set_setpoint(0.3f, 1.0f, 0.0f), "setpoint refused");
+  run_for(400000); /* < host_timeout_ms = 500 */
+  CHECK(st->mode == BALBOT_MODE_TELEOP && !(st->faults & BALBOT_FAULT_HOST_TIMEOUT),
+        "timed out early (mode %u)", st->mode);
+  CHECK(st->v_ref > 0.29f, "v_ref %f: setpoint not followed", (double)st->v_ref);
+  run_for(150000); /* now past the timeout */
+  CHECK(st->mode == BALBOT_MODE_BALANCE, "mode %u after host silence", st->mode);
+  CHECK(st->faults & BALBOT_FAULT_HOST_TIMEOUT, "no host_timeout fault");
+  run_for(1000000);
+  CHECK(fabsf(st->v_ref) < 1e-6f && fabsf(st->w_ref) < 1e-6f, "still moving: v_ref %f w_ref %f",
+        (double)st->v_ref, (double)st->w_ref);
+  CHECK(fake.wheels_on, "balancing in place needs the wheels");
+}
+
+static void heartbeats_keep_the_host_alive(void) {
+  boot();
+  arm(BALBOT_MODE_TELEOP);
+  balbot_set_setpoint(0.2f, 0.0f, 0.0f);
+  for (int i = 0; i < 30; ++i) {
+    run_for(100000);
+    balbot_heartbeat();
+  }
+  CHECK(st->mode == BALBOT_MODE_TELEOP && !(st->faults & BALBOT_FAULT_HOST_TIMEOUT),
+        "timed out despite heartbeats");
+}
+
+/* ---- motor faults ----------------------------------------------------------------- */
+
+static void a_silent_servo_stops_safely_without_stalling_the_loop(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.failed_read_cost_us = 11000u; /* each read with a silent servo waits the bus timeout */
+  fake.motors.ok_mask = 0x07u;       /* right knee silent */
+  const uint32_t steps0 = st->steps, reads0 = fake.motor_reads;
+  run_for(2000000);
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "no motor_missing fault");
+  CHECK(!fake.wheels_on, "wheels still on with a servo missing");
+  const uint32_t reads = fake.motor_reads - reads0, steps = st->steps - steps0;
+  CHECK(reads <= 12u, "%u reads in 2 s: every loop pays the bus timeout", reads);
+  CHECK(steps >= 350u, "only %u control steps in 2 s", steps);
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "re-armed with a servo missing");
+  fake.motors.ok_mask = 0x0Fu; /* it answers again: noticed at the next (backed-off) read */
+  run_for(1100000);
+  CHECK(!(st->faults & BALBOT_FAULT_MOTOR_MISSING), "fault not cleared after the servo came back");
+  CHECK(!fake.wheels_on, "re-armed without a mode command");
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused after the servo came back");
+  run_for(2 * PERIOD);
+  CHECK(fake.wheels_on, "wheels not back on");
+}
+
+static void a_servo_hardware_error_stops_safely(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.motors.hw_error[HAL_WHEEL_L] = 0x80u; /* status packet: hardware alert */
+  run_for(2 * PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_ERROR, "no motor_error fault");
+  CHECK(!fake.wheels_on, "wheels on with a servo in hardware error");
+}
+
+static void an_imu_failure_turns_the_wheels_off(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.imu_ok = false;
+  run_for(2 * PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_IMU, "no imu fault");
+  CHECK(!fake.wheels_on, "balancing blind");
+}
+
+/* ---- loop timing ------------------------------------------------------------------ */
+
+static void overruns_are_counted_and_flagged(void) {
+  boot();
+  CHECK(st->overruns == 0, "overruns at boot: %u", st->overruns);
+  fake.imu_cost_us = PERIOD + 1000u; /* every step now takes longer than its period */
+  run_for(100000);
+  const uint32_t n = st->overruns;
+  CHECK(n >= 10u, "only %u overruns counted", n);
+  CHECK(st->faults & BALBOT_FAULT_OVERRUN, "no overrun fault");
+  fake.imu_cost_us = 0;
+  run_for(2 * PERIOD); /* the step in progress may still end late */
+  const uint32_t n2 = st->overruns;
+  run_for(1500000);
+  CHECK(!(st->faults & BALBOT_FAULT_OVERRUN), "overrun fault stuck");
+  CHECK(st->overruns == n2, "overruns counted while on time (%u -> %u)", n2, st->overruns);
+}
+
+static void a_late_start_runs_one_step_not_a_burst(void) {
+  boot();
+  const uint32_t s0 = st->steps, o0 = st->overruns;
+  fake.now_us += 3u * PERIOD; /* the loop was held up for three periods */
+  balbot_poll();
+  balbot_poll();
+  CHECK(st->steps == s0 + 1u, "%u steps ran at once", st->steps - s0);
+  CHECK(st->overruns == o0 + 1u, "overruns %u -> %u", o0, st->overruns);
+  run_for(PERIOD * 10u);
+  CHECK(st->steps >= s0 + 10u && st->steps <= s0 + 12u, "rate not kept after re-phasing");
+}
+
+static void the_loop_runs_at_the_control_rate(void) {
+  boot();
+  const uint32_t s0 = st->steps;
+  run_for(1000000);
+  CHECK(st->steps - s0 == BALBOT_CONTROL_RATE_HZ, "%u steps in 1 s", st->steps - s0);
+}
+
+/* ---- modes, params, battery ------------------------------------------------------- */
+
+static void idle_keeps_every_servo_limp(void) {
+  boot();
+  run_for(100000);
+  CHECK(!fake.wheels_on && !fake.knees_on, "torque on in idle");
+  arm(BALBOT_MODE_BALANCE);
+  CHECK(fake.wheels_on && fake.knees_on, "torque not on when balancing");
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(2 * PERIOD);
+  CHECK(!fake.wheels_on && !fake.knees_on, "torque on after idle");
+}
+
+static void params_outside_their_bounds_are_refused_unchanged(void) {
+  boot();
+  float v0 = 0.0f, v = 0.0f;
+  CHECK(balbot_param_get(BALBOT_P_K_S1, &v0), "get refused");
+  CHECK(!balbot_param_set(BALBOT_P_K_S1, 1e6f), "out of range accepted");
+  CHECK(!balbot_param_set(BALBOT_P_K_S1, NAN), "NaN accepted");
+  CHECK(!balbot_param_set((uint16_t)BALBOT_PARAM_COUNT, 1.0f), "unknown id accepted");
+  balbot_param_get(BALBOT_P_K_S1, &v);
+  CHECK(v == v0, "value changed by a refused set");
+  CHECK(balbot_param_set(BALBOT_P_K_S1, 0.75f), "in-range set refused");
+  balbot_param_get(BALBOT_P_K_S1, &v);
+  CHECK(v == 0.75f, "value not set");
+  CHECK(balbot_param_set(BALBOT_P_CONTROLLER, 1.0f) && st->controller == BALBOT_CTRL_LQR,
+        "controller param does not select the LQR");
+}
+
+static void low_battery_is_flagged_with_hysteresis(void) {
+  boot();
+  fake.battery_v = 10.0f; /* below low_battery_v = 10.5 */
+  run_for(5000000);
+  CHECK(st->faults & BALBOT_FAULT_LOW_BATTERY, "no low_battery fault");
+  fake.battery_v = 10.6f; /* above the limit, inside the hysteresis */
+  run_for(5000000);
+  CHECK(st->faults & BALBOT_FAULT_LOW_BATTERY, "flag cleared inside the hysteresis");
+  fake.battery_v = 11.5f;
+  run_for(5000000);
+  CHECK(!(st->faults & BALBOT_FAULT_LOW_BATTERY), "flag not cleared");
+}
+
+static void a_non_finite_setpoint_is_refused(void) {
+  boot();
+  arm(BALBOT_MODE_TELEOP);
+  CHECK(!balbot_set_setpoint(NAN, 0.0f, 0.0f), "NaN setpoint accepted");
+  CHECK(!balbot_set_setpoint(0.0f, INFINITY, 0.0f), "inf setpoint accepted");
+}
+
+static void wheel_position_wrap_is_a_small_step(void) {
+  fake_reset();
+  fake.motors.present_position[HAL_WHEEL_L] = 2147483600; /* multi-turn count near its end */
+  fake.motors.present_position[HAL_WHEEL_R] = -2147483600;
+  balbot_init();
+  st = balbot_status();
+  run_for(4 * PERIOD);
+  const float x0 = st->pose[0];
+  fake.motors.present_position[HAL_WHEEL_L] = -2147483596; /* +100 ticks across the wrap */
+  fake.motors.present_position[HAL_WHEEL_R] = 2147483596;  /* -100: mirrored servo */
+  run_for(2 * PERIOD);
+  CHECK(fabsf(st->pose[0] - x0) < 0.05f, "odometry jumped %f m", (double)(st->pose[0] - x0));
+  CHECK(fabsf(st->pose[0] - x0) > 0.005f, "the 100 ticks were lost");
+}
+
+/* ---- tracking --------------------------------------------------------------------- */
+
+static void track_propagates_the_latest_due_point(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float q[3] = {0.0f, 0.0f, 0.0f}, mu[2] = {0.2f, 0.0f};
+  const uint64_t t1 = fake.now_us + 100000u;
+  CHECK(balbot_push_reference(t1, q, mu), "point refused");
+  const float q2[3] = {0.04f, 0.0f, 0.0f};
+  CHECK(balbot_push_reference(t1 + 200000u, q2, mu), "point refused");
+  run_for(50000);
+  CHECK(fabsf(st->qr[0]) < 1e-6f, "reference moved before its time");
+  run_for(150000); /* 100 ms past the first point */
+  balbot_heartbeat();
+  CHECK(fabsf(st->qr[0] - 0.02f) < 2e-3f, "x_ref %f, expected ~0.02", (double)st->qr[0]);
+  CHECK(!(st->faults & BALBOT_FAULT_TRACK_STARVED), "starved with a point queued");
+  run_for(300000); /* past both: propagating the last one, nothing queued */
+  balbot_heartbeat();
+  run_for(300000); /* x_ref ~0.04 + 0.2 * 0.4 */
+  CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "not flagged as starved");
+  CHECK(st->qr[0] > 0.1f, "x_ref %f: last point not propagated", (double)st->qr[0]);
+}
+
+static void onboard_starts_from_the_last_point_and_keeps_going(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  const float q[3] = {1.0f, 2.0f, 0.5f}, mu[2] = {0.1f, 0.2f};
+  balbot_push_reference(fake.now_us, q, mu);
+  CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
+  for (int i = 0; i < 30; ++i) { /* 3 s, the host keeping the link alive */
+    run_for(100000);
+    balbot_heartbeat();
+  }
+  CHECK(fabsf(st->qr[2] - (0.5f + 0.2f * 3.0f)) < 0.02f, "theta_ref %f", (double)st->qr[2]);
+  const float d = hypotf(st->qr[0] - 1.0f, st->qr[1] - 2.0f);
+  /* chord of the arc: 2 (v/w) sin(w t / 2) = 0.2955 m */
+  CHECK(fabsf(d - 0.2955f) < 0.01f, "travelled %f m, expected 0.2955", (double)d);
+}
+
+/* ---- the link ---------------------------------------------------------------------- */
+
+static size_t count_frames(uint8_t id, const uint8_t **last) {
+  static balbot_parser_t p;
+  balbot_parser_init(&p);
+  size_t n = 0;
+  for (size_t i = 0; i < fake.tx_len; ++i) {
+    const balbot_frame_t *f = balbot_parser_feed(&p, fake.tx[i]);
+    if (f && f->msg_id == id) { /* the payload lives in the parser: copy it */
+      static uint8_t copy[BALBOT_PROTO_MAX_PAYLOAD];
+      memcpy(copy, f->payload, f->len);
+      n++;
+      if (last) *last = copy;
+    }
+  }
+  return n;
+}
+
+static void telemetry_goes_out_at_its_rate(void) {
+  boot();
+  fake.tx_len = 0;
+  run_for(1000000);
+  const size_t n = count_frames(BALBOT_MSG_TELEMETRY_ID, NULL);
+  CHECK(n == 50u, "%zu telemetry frames in 1 s, expected telemetry_rate_hz = 50", n);
+}
+
+static void a_full_usb_buffer_never_gets_a_partial_frame(void) {
+  boot();
+  fake.tx_len = 0;
+  fake.tx_free = 40; /* less than one telemetry frame */
+  run_for(500000);
+  CHECK(fake.tx_len == 0 && fake.partial_writes == 0, "wrote %zu bytes into a full buffer",
+        fake.tx_len);
+  CHECK(balbot_link_stats()->tx_skipped >= 20u, "skips not counted (%u)",
+        (unsigned)balbot_link_stats()->tx_skipped);
+  fake.tx_free = 2048;
+  run_for(100000);
+  CHECK(count_frames(BALBOT_MSG_TELEMETRY_ID, NULL) >= 4u, "telemetry did not resume");
+}
+
+static void host_frames_are_dispatched_and_answered(void) {
+  boot();
+  fake.tx_len = 0;
+  uint8_t buf[128];
+  const balbot_msg_mode_t mode = {BALBOT_PROTO_MODE_BALANCE, BALBOT_PROTO_CONTROLLER_SMC};
+  fake_rx_push(buf, balbot_msg_mode_encode(buf, sizeof buf, 7, &mode));
+  const balbot_msg_param_set_t bad = {BALBOT_P_K_S1, 1e6f};
+  fake_rx_push(buf, balbot_msg_param_set_encode(buf, sizeof buf, 8, &bad));
+  const balbot_msg_hello_t hello = {BALBOT_PROTO_VERSION, BALBOT_PROTO_SPEC_HASH};
+  fake_rx_push(buf, balbot_msg_hello_encode(buf, sizeof buf, 9, &hello));
+  run_for(3 * PERIOD);
+  CHECK(st->mode == BALBOT_MODE_BALANCE, "mode frame not applied");
+  const uint8_t *p = NULL;
+  CHECK(count_frames(BALBOT_MSG_ACK_ID, &p) == 1u && p && p[0] == BALBOT_MSG_MODE_ID && p[1] == 7,
+        "mode not acked");
+  CHECK(count_frames(BALBOT_MSG_NACK_ID, &p) == 1u && p &&
+            p[2] == BALBOT_PROTO_NACK_CODE_OUT_OF_RANGE,
+        "out-of-range param_set not nacked");
+  CHECK(count_frames(BALBOT_MSG_HELLO_REPLY_ID, &p) == 1u && p &&
+            memcmp(p + 6, BALBOT_ROBOT_DIGEST, 16) == 0,
+        "no hello_reply with the robot digest");
+}
+
+typedef struct {
+  const char *name;
+  void (*fn)(void);
+} test_t;
+
+#define T(f) {#f, f}
+static const test_t TESTS[] = {
+    T(tilt_cutoff_turns_wheel_torque_off_within_one_period),
+    T(rearm_needs_upright_and_a_mode_command),
+    T(host_silence_stops_and_balances_in_place),
+    T(heartbeats_keep_the_host_alive),
+    T(a_silent_servo_stops_safely_without_stalling_the_loop),
+    T(a_servo_hardware_error_stops_safely),
+    T(an_imu_failure_turns_the_wheels_off),
+    T(overruns_are_counted_and_flagged),
+    T(a_late_start_runs_one_step_not_a_burst),
+    T(the_loop_runs_at_the_control_rate),
+    T(idle_keeps_every_servo_limp),
+    T(params_outside_their_bounds_are_refused_unchanged),
+    T(low_battery_is_flagged_with_hysteresis),
+    T(a_non_finite_setpoint_is_refused),
+    T(wheel_position_wrap_is_a_small_step),
+    T(track_propagates_the_latest_due_point),
+    T(onboard_starts_from_the_last_point_and_keeps_going),
+    T(telemetry_goes_out_at_its_rate),
+    T(a_full_usb_buffer_never_gets_a_partial_frame),
+    T(host_frames_are_dispatched_and_answered),
+};
+
+int main(int argc, char **argv) {
+  const size_t n = sizeof TESTS / sizeof TESTS[0];
+  if (argc == 2 && strcmp(argv[1], "--list") == 0) {
+    for (size_t i = 0; i < n; ++i) printf("%s\n", TESTS[i].name);
+    return 0;
+  }
+  for (size_t i = 0; i < n; ++i)
+    if (argc == 2 && strcmp(argv[1], TESTS[i].name) == 0) {
+      TESTS[i].fn();
+      return failures ? 1 : 0;
+    }
+  fprintf(stderr, "usage: %s --list | TEST\n", argv[0]);
+  return 2;
+}
