@@ -38,7 +38,7 @@ __all__ = ["Robot", "PortInfo", "ParamInfo", "LinkStats", "CommandRefused", "lis
 OPENCR_VID_PID = (0x0483, 0x5740)   # ROBOTIS OpenCR (STM32 USB CDC)
 DEFAULT_BAUD = 115200               # USB CDC ignores it, but never 1200: that resets OpenCR
 TELEMETRY_QUEUE = 20000             # frames (~6 min at 50 Hz) before overflow is counted
-_HELLO_RETRY_S = 0.25
+_RETRY_S = 0.25                     # resend an unanswered request (hello too)
 
 
 class CommandRefused(BalbotError):
@@ -217,7 +217,7 @@ class Robot:
         reply = None
         while reply is None and time.monotonic() < deadline:
             self._send(hello)
-            wait = min(_HELLO_RETRY_S, max(0.0, deadline - time.monotonic()))
+            wait = min(_RETRY_S, max(0.0, deadline - time.monotonic()))
             reply = self._wait_reply(lambda f: f.name == "hello_reply", wait)
         if reply is None:
             raise self._no_answer(timeout)
@@ -274,8 +274,7 @@ class Robot:
         NoAnswerError when the robot does not answer."""
         mode = _enum_value("mode", name)
         ctrl = _enum_value("controller", controller)
-        seq = self._send(P.ModeMsg(mode=mode, controller=ctrl))
-        self._await_ack(P.ModeMsg.ID, seq, timeout, f"mode {name}")
+        self._command(P.ModeMsg(mode=mode, controller=ctrl), timeout, f"mode {name}")
 
     # --- parameters --------------------------------------------------------------------
     def param_list(self, timeout: float = 2.0) -> list[ParamInfo]:
@@ -317,9 +316,8 @@ class Robot:
             return f.name == "param_value" and f.msg.id == p.id
 
         self._discard(is_value)            # an older param_value must not pass for the new one
-        seq = self._send(P.ParamSetMsg(id=p.id, value=value))
         try:
-            self._await_ack(P.ParamSetMsg.ID, seq, timeout, f"param_set {name}")
+            self._command(P.ParamSetMsg(id=p.id, value=value), timeout, f"param_set {name}")
         except CommandRefused as exc:
             raise ParamError(f"the robot refused {name} = {value:g}: {exc.code}: {exc.reason} "
                              "(value unchanged)") from None
@@ -334,10 +332,10 @@ class Robot:
 
     def _param_get_id(self, pid: int, timeout: float) -> ParamInfo:
         self._discard(lambda f: f.name == "param_value" and f.msg.id == pid)
-        seq = self._send(P.ParamGetMsg(id=pid))
-        frame = self._wait_reply(
-            lambda f: (f.name == "param_value" and f.msg.id == pid)
-            or (f.name == "nack" and f.msg.msg_id == P.ParamGetMsg.ID and f.msg.seq == seq),
+        frame = self._request(
+            P.ParamGetMsg(id=pid),
+            lambda f, seqs: (f.name == "param_value" and f.msg.id == pid)
+            or (f.name == "nack" and f.msg.msg_id == P.ParamGetMsg.ID and f.msg.seq in seqs),
             timeout)
         if frame is None:
             raise NoAnswerError(f"{self.name}: no answer to param_get {pid} within "
@@ -416,10 +414,26 @@ class Robot:
             raise PortError(f"{self.name}: write failed ({exc}); was the robot unplugged?") \
                 from None
 
-    def _await_ack(self, msg_id: int, seq: int, timeout: float, what: str) -> None:
-        frame = self._wait_reply(
-            lambda f: f.name in ("ack", "nack") and f.msg.msg_id == msg_id and f.msg.seq == seq,
-            timeout)
+    def _request(self, msg: Any, match: Callable[[P.Frame, set[int]], bool],
+                 timeout: float) -> P.Frame | None:
+        """Send ``msg`` and wait for a reply ``match(frame, seqs_sent)``, resending every
+        0.25 s: the robot drops replies beyond its per-period budget (and a frame can be
+        lost on the wire), and every request here is idempotent."""
+        deadline = time.monotonic() + timeout
+        seqs: set[int] = set()
+        while True:
+            seqs.add(self._send(msg))
+            left = deadline - time.monotonic()
+            frame = self._wait_reply(lambda f: match(f, seqs), min(_RETRY_S, max(left, 0.0)))
+            if frame is not None or time.monotonic() >= deadline:
+                return frame
+
+    def _command(self, msg: Any, timeout: float, what: str) -> None:
+        """A command answered by ack/nack (CommandRefused, NoAnswerError)."""
+        self._discard(lambda f: f.name in ("ack", "nack") and f.msg.msg_id == msg.ID)
+        frame = self._request(
+            msg, lambda f, seqs: f.name in ("ack", "nack") and f.msg.msg_id == msg.ID
+            and f.msg.seq in seqs, timeout)
         if frame is None:
             raise NoAnswerError(f"{self.name}: no ack for {what} within {timeout:g} s")
         if frame.name == "nack":
