@@ -66,11 +66,24 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+# Where a fallen body lies (the plant has no body-ground contact): the offline simulation
+# stops at 80 degrees ("on the ground"); the emulator holds the body there.
+GROUND_PITCH_RAD = 1.3962634015954636
+
+
+def _plant_state_names() -> list[str]:
+    from hil import plant_model
+
+    return list(getattr(plant_model, "STATE", []))
+
+
 def render_plant(robot: Robot, outdir: Path) -> tuple[list[Path], int]:
     """Generate the plant (plant_step, sensors, truth) into C double plus the glue that puts
     it behind firmware/hal/emu/emu_plant.h. Returns the C sources and nx."""
     from codegen.c_backend import generate_c, signature
     from hil.plant_model import build_plant, initial_state
+
+    state = _plant_state_names()
 
     outdir.mkdir(parents=True, exist_ok=True)
     fns = build_plant(robot)
@@ -112,6 +125,9 @@ int emu_plant_nx(void) {{ return {nx}; }}
 const double emu_plant_x0[{nx}] = {{{x0}}};
 const unsigned emu_plant_dt_us = {int(round(1e6 / robot["plant_rate_hz"]))}u;
 const unsigned emu_plant_latency_us = {int(round(robot["actuation_latency"] * 1e6))}u;
+const int emu_plant_pitch_index = {state.index("pitch") if "pitch" in state else -1};
+const int emu_plant_pitch_rate_index = {state.index("dpitch") if "dpitch" in state else -1};
+const double emu_plant_ground_pitch_rad = {GROUND_PITCH_RAD!r};
 
 int emu_plant_step(const double *x, const double *u, const double *d, double *x_next) {{
   (void)u; (void)d;

@@ -374,6 +374,9 @@ class Emulator:
                 f = parse_fault(str(req["spec"]), self.robot)
                 w.fault(f, now="at=" not in str(req["spec"]))
                 return {"ok": True, "t_us": w.t_us, "fault": str(f)}
+            if cmd == "place":       # stand the robot up (re-arm tests), at rest
+                w.place(*(float(req.get(k, 0.0)) for k in ("x", "y", "yaw", "pitch")))
+                return {"ok": True, "t_us": w.t_us}
             if cmd == "pause":
                 self.paused = True
                 return {"ok": True, "t_us": w.t_us}

@@ -26,6 +26,8 @@ from codegen.robot import Robot
 __all__ = ["World", "Fault", "FaultError", "parse_fault", "FAULT_KINDS", "record_dict",
            "EmuConfig", "EmuRecord", "EmuStats", "TRUTH_FIELDS"]
 
+# codegen/protocol.toml [limits]: the OpenCR's CDC TX buffer drains once per 1 ms USB frame
+USB_BYTES_PER_MS = 2048
 TRUTH_FIELDS = ("x", "y", "yaw", "pitch", "roll", "v", "yaw_rate", "pitch_rate")
 
 
@@ -36,6 +38,8 @@ class EmuConfig(C.Structure):
         ("bus_timeout_us", C.c_uint32), ("dxl_id", C.c_uint8 * 4), ("return_delay", C.c_uint8),
         ("velocity_limit", C.c_int32), ("battery_v", C.c_double),
         ("usb_bytes_per_ms", C.c_uint32), ("record_every_us", C.c_uint32),
+        ("pitch_index", C.c_int32), ("pitch_rate_index", C.c_int32),
+        ("ground_pitch_rad", C.c_double),
     ]
 
 
@@ -54,6 +58,10 @@ class EmuStats(C.Structure):
         "host_rx_dropped", "host_rx_overflow", "host_rx_garbled", "host_tx_bytes",
         "host_tx_overflow", "last_goal_write_us", "last_goal_apply_us", "last_rx_us",
         "records_dropped")]
+
+
+def _index(names: list[str], name: str) -> int:
+    return names.index(name) if name in names else -1
 
 
 def record_dict(r: EmuRecord) -> dict[str, Any]:
@@ -204,10 +212,12 @@ class World:
         for fn in ("emu_servo_peek", "emu_servo_poke"):
             getattr(lib, fn).argtypes = [C.c_int, C.c_uint16, C.c_uint16, C.c_char_p]
             getattr(lib, fn).restype = C.c_bool
+        lib.emu_set_state.argtypes = [C.POINTER(C.c_double)]
         lib.emu_servo_present.argtypes = [C.c_int]
         lib.emu_servo_present.restype = C.c_bool
 
-        from hil.plant_model import initial_state
+        from hil.build import GROUND_PITCH_RAD
+        from hil.plant_model import STATE, initial_state
         self.nx = int(lib.emu_nx())
         x = np.asarray(initial_state(robot) if x0 is None else x0, dtype=float)
         if x.shape != (self.nx,):
@@ -223,7 +233,9 @@ class World:
             dxl_baud=int(robot["dxl_baud"]), bus_timeout_us=bus_timeout_us,
             dxl_id=(C.c_uint8 * 4)(*ids), return_delay=int(robot["return_delay_time"]),
             velocity_limit=int(robot["velocity_limit_units"]), battery_v=battery_v,
-            usb_bytes_per_ms=1024, record_every_us=record_every_us)
+            usb_bytes_per_ms=USB_BYTES_PER_MS, record_every_us=record_every_us,
+            pitch_index=_index(STATE, "pitch"), pitch_rate_index=_index(STATE, "dpitch"),
+            ground_pitch_rad=GROUND_PITCH_RAD)
         self._x0 = (C.c_double * self.nx)(*x)
         self._rx_buf = C.create_string_buffer(1 << 16)
         self._rec_buf = (EmuRecord * 4096)()
@@ -256,6 +268,12 @@ class World:
     def run_until(self, t_us: int) -> int:
         self.boot()
         return int(self.lib.emu_run_until(int(t_us)))
+
+    def place(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, pitch: float = 0.0) -> None:
+        """Pick the robot up and put it down at rest (upright unless ``pitch``)."""
+        from hil.plant_model import initial_state
+        xs = (C.c_double * self.nx)(*initial_state(self.robot, x=x, y=y, yaw=yaw, pitch=pitch))
+        self.lib.emu_set_state(xs)
 
     # host link ----------------------------------------------------------------------------
     def host_rx(self, data: bytes) -> int:

@@ -37,6 +37,10 @@ typedef struct {
   double battery_v;              /* healthy supply */
   uint32_t usb_bytes_per_ms;     /* device -> host throughput of the CDC link */
   uint32_t record_every_us;      /* truth record period (multiple of plant_dt_us) */
+  /* The floor under a fallen robot (the plant has no body-ground contact): pitch is held
+   * at +-ground_pitch_rad, its rate zeroed. Indices into x; -1 disables. */
+  int32_t pitch_index, pitch_rate_index;
+  double ground_pitch_rad;
 } emu_config_t;
 
 /* Plant state size the library was built for (the generated plant's nx). */
@@ -49,6 +53,8 @@ void emu_boot(void);
 /* Run the firmware and the world until the clock reaches t_us (returns the clock). */
 uint64_t emu_run_until(uint64_t t_us);
 uint64_t emu_time_us(void);
+/* The hand of the tester: put the robot in state x (nx doubles), e.g. stand it back up. */
+void emu_set_state(const double *x);
 
 /* Host USB link. Bytes the host wrote arrive now; lost / garbled by the link faults. */
 size_t emu_host_rx(const uint8_t *buf, size_t len);

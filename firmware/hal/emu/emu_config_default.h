@@ -25,6 +25,9 @@ static inline emu_config_t emu_config_default(uint64_t seed) {
   c.battery_v = 12.0;
   c.usb_bytes_per_ms = 2048;
   c.record_every_us = 1000;
+  c.pitch_index = emu_plant_pitch_index;
+  c.pitch_rate_index = emu_plant_pitch_rate_index;
+  c.ground_pitch_rad = emu_plant_ground_pitch_rad;
   return c;
 }
 

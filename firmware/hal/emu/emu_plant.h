@@ -12,6 +12,8 @@ int emu_plant_nx(void);
 extern const double emu_plant_x0[];       /* initial_state(robot) */
 extern const unsigned emu_plant_dt_us;     /* 1e6 / plant_rate_hz */
 extern const unsigned emu_plant_latency_us;/* [sim] actuation_latency */
+extern const int emu_plant_pitch_index, emu_plant_pitch_rate_index; /* in x; -1: none */
+extern const double emu_plant_ground_pitch_rad; /* where a fallen body meets the floor */
 /* One plant step of dt = 1 / plant_rate_hz: x_next = plant_step(x, u, d). */
 int emu_plant_step(const double *x, const double *u, const double *d, double *x_next);
 int emu_plant_sensors(const double *x, const double *u, const double *d, const double *noise,

@@ -142,6 +142,18 @@ static double wheel_drive(const emu_servo_t *s) {
 
 static void apply_due_events(void);
 
+/* A fallen robot lies on the floor instead of swinging round its axle (inelastic stop). */
+static void lie_on_the_floor(void) {
+  emu_world_t *w = &emu_w;
+  const int ip = w->cfg.pitch_index, ir = w->cfg.pitch_rate_index;
+  if (ip < 0 || ir < 0 || w->cfg.ground_pitch_rad <= 0.0) return;
+  const double lim = w->cfg.ground_pitch_rad;
+  if (w->x[ip] > lim || w->x[ip] < -lim) {
+    w->x[ip] = w->x[ip] > 0 ? lim : -lim;
+    w->x[ir] = 0.0;
+  }
+}
+
 static void plant_step(void) {
   emu_world_t *w = &emu_w;
   /* goals whose actuation time has come (queued by hal_motors_write) */
@@ -167,6 +179,7 @@ static void plant_step(void) {
   double xn[EMU_NX_MAX];
   emu_plant_step(w->x, w->u, w->d, xn);
   memcpy(w->x, xn, sizeof(double) * (size_t)w->nx);
+  lie_on_the_floor();
   w->t_x += w->cfg.plant_dt_us;
   w->stats.plant_steps++;
   sample_sensors();
@@ -293,6 +306,7 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   if (w->nx <= 0 || w->nx > EMU_NX_MAX) return -1;
   if (cfg->plant_dt_us == 0 || cfg->poll_us == 0 || cfg->dxl_baud == 0) return -2;
   if (cfg->record_every_us == 0 || cfg->record_every_us % cfg->plant_dt_us) return -3;
+  if (cfg->pitch_index >= w->nx || cfg->pitch_rate_index >= w->nx) return -4;
   w->cfg = *cfg;
   memcpy(w->x, x0, sizeof(double) * (size_t)w->nx);
   rng_seed(&w->rng_imu, cfg->seed);
@@ -325,6 +339,11 @@ uint64_t emu_run_until(uint64_t t_us) {
 }
 
 uint64_t emu_time_us(void) { return emu_w.now_us; }
+
+void emu_set_state(const double *x) {
+  memcpy(emu_w.x, x, sizeof(double) * (size_t)emu_w.nx);
+  sample_sensors();
+}
 
 /* ---- host link */
 size_t emu_host_rx(const uint8_t *buf, size_t len) {
