@@ -367,8 +367,9 @@ class Robot:
     # --- telemetry ---------------------------------------------------------------------
     def read_telemetry(self, timeout: float | None = 0.5, *,
                        latest: bool = False) -> dict[str, Any] | None:
-        """Next telemetry frame as a dict (spec fields + ``seq`` and ``host_time``, the
-        host's monotonic receive time in s), or None on timeout. In order, none skipped;
+        """Next telemetry frame as a dict (spec fields + ``seq``; ``host_time``, the host's
+        monotonic receive time in s; ``lost_before``, frames of any kind missing by sequence
+        number just before this one), or None on timeout. In order, none skipped;
         with ``latest=True`` the newest frame, older queued ones discarded (for a display
         or a teleop loop that only needs the current state)."""
         deadline = None if timeout is None else time.monotonic() + timeout
@@ -486,15 +487,16 @@ class Robot:
             self._stats.rx_bytes += len(data)
             for frame in self._decoder.feed(data):
                 self._stats.rx_frames += 1
-                if self._last_rx_seq is not None:
-                    self._stats.seq_gaps += (frame.seq - self._last_rx_seq - 1) & 0xFF
+                last = self._last_rx_seq
+                lost = 0 if last is None else (frame.seq - last - 1) & 0xFF
+                self._stats.seq_gaps += lost
                 self._last_rx_seq = frame.seq
                 if frame.name == "telemetry":
                     if len(self._telemetry) >= TELEMETRY_QUEUE:
                         self._telemetry.popleft()
                         self._stats.telemetry_overflow += 1
                     tel = P.to_dict(frame.msg)
-                    tel["seq"], tel["host_time"] = frame.seq, now
+                    tel["seq"], tel["host_time"], tel["lost_before"] = frame.seq, now, lost
                     self._telemetry.append(tel)
                 elif frame.name == "log":
                     level = P.enum_name("log_level", frame.msg.level)

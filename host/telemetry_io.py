@@ -1,15 +1,14 @@
 """Telemetry recordings: CSV (one row per received frame, with its sequence number) and the
 standard plot of a recording.
 
-Columns: ``seq, host_time`` then every telemetry field in spec order. A gap in ``seq``
-(mod 256) means frames were lost on the wire (or were non-telemetry frames: acks, logs),
-so :func:`seq_gaps` counts them rather than guessing.
+Columns: ``seq, host_time, lost_before`` then every telemetry field in spec order.
+``lost_before`` is how many frames (of any kind) the sequence numbers say were lost just
+before this one; a jump in ``seq`` alone may also be a log or ack frame in between.
 """
 
 from __future__ import annotations
 
 import csv
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -20,7 +19,7 @@ from host import protocol as P
 __all__ = ["COLUMNS", "CsvRecorder", "read_csv", "seq_gaps", "time_s", "plot"]
 
 FIELDS: tuple[str, ...] = P.TelemetryMsg.FIELDS
-COLUMNS: tuple[str, ...] = ("seq", "host_time", *FIELDS)
+COLUMNS: tuple[str, ...] = ("seq", "host_time", "lost_before", *FIELDS)
 
 
 class CsvRecorder:
@@ -81,14 +80,12 @@ def read_csv(path: Path | str) -> dict[str, np.ndarray]:
     return cols
 
 
-def seq_gaps(seqs: Iterable[int]) -> int:
-    """Frames missing between consecutive sequence numbers (mod 256)."""
-    gaps, last = 0, None
-    for s in seqs:
-        if last is not None:
-            gaps += (int(s) - last - 1) & 0xFF
-        last = int(s)
-    return gaps
+def seq_gaps(cols: dict[str, np.ndarray]) -> int:
+    """Frames lost during a recording (sum of ``lost_before``)."""
+    lost = cols.get("lost_before")
+    if lost is not None:
+        return int(lost.sum())
+    return int(((np.diff(cols["seq"]) - 1) & 0xFF).sum())    # recordings without the column
 
 
 def time_s(cols: dict[str, np.ndarray]) -> np.ndarray:
@@ -125,7 +122,8 @@ def plot(cols: dict[str, np.ndarray], out: Path | str, title: str = "") -> Path:
     ax.plot(cols["x_ref"], cols["y_ref"], "--", label="reference")
     ax.set(xlabel="x [m]", ylabel="y [m]", title="path", aspect="equal")
     ax.legend(fontsize="small")
-    gap_at = np.nonzero((np.diff(cols["seq"]) & 0xFF) != 1)[0] + 1
+    lost = cols.get("lost_before", np.zeros_like(t))
+    gap_at = np.nonzero(lost > 0)[0]
     slots = [grid[r, c] for c in (1, 2) for r in range(4)]
     for spec, (label, _, names) in zip(slots, _PANELS, strict=True):
         a = fig.add_subplot(spec)
@@ -146,7 +144,7 @@ def plot(cols: dict[str, np.ndarray], out: Path | str, title: str = "") -> Path:
                  [ev.name for ev in P.SPEC.enums["fault"].values], fontsize="x-small")
     a.set(xlabel="t [s]", title=f"faults; mode at end: "
           f"{P.enum_name('mode', int(cols['mode'][-1])) if len(t) else '-'}")
-    gaps = seq_gaps(cols["seq"])
+    gaps = seq_gaps(cols)
     fig.suptitle(f"{title}  ({len(t)} frames, {gaps} missing by sequence number)")
     out = Path(out)
     fig.savefig(out, dpi=100)

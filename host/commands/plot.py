@@ -24,6 +24,6 @@ def run(args: argparse.Namespace) -> int:
         raise BalbotError(f"{args.csv}: the recording has no frames")
     out = args.output or args.csv.with_suffix(".png")
     telemetry_io.plot(cols, out, title=str(args.csv.name))
-    print(f"{out} ({len(cols['seq'])} frames, {telemetry_io.seq_gaps(cols['seq'])} missing "
+    print(f"{out} ({len(cols['seq'])} frames, {telemetry_io.seq_gaps(cols)} missing "
           "by sequence number)")
     return 0

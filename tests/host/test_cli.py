@@ -116,7 +116,8 @@ def test_telemetry_records_every_frame_and_reports_gaps(tmp_path: Path, capsys) 
         rows = list(csv.DictReader(f))
     assert len(rows) == 40
     assert [int(r["t_us"]) for r in rows] == [i * 20000 for i in range(40)]
-    assert list(rows[0])[:3] == ["seq", "host_time", "t_us"]
+    assert list(rows[0])[:4] == ["seq", "host_time", "lost_before", "t_us"]
+    assert sum(int(r["lost_before"]) for r in rows) == 4
     # 41 frames sent (hello_reply + 40 telemetry), every 10th skipped a sequence number.
     assert "40 telemetry frames" in err and "4 frames missing by sequence number" in err
 
@@ -143,7 +144,7 @@ def test_plot_writes_a_png(tmp_path: Path, capsys) -> None:
 @pytest.mark.parametrize("content, match", [
     (None, "cannot read"),
     ("a,b\n1,2\n", "not a balbot telemetry recording"),
-    ("seq,host_time,t_us\n", "has no frames"),
+    ("seq,host_time,lost_before,t_us\n", "has no frames"),
 ])
 def test_plot_of_a_bad_file_is_one_clear_line(tmp_path: Path, capsys, content, match) -> None:
     path = tmp_path / "x.csv"
