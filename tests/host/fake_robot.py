@@ -22,12 +22,13 @@ class FakeRobot:
     def __init__(self, *, spec_hash: int = P.SPEC_HASH, version: int = P.PROTOCOL_VERSION,
                  silent: bool = False, telemetry_after_hello: int = 0,
                  skip_seq_every: int = 0, garbage_hello_reply: bool = False,
-                 refuse_sets: bool = False) -> None:
+                 refuse_sets: bool = False, drop_replies: int = 0) -> None:
         self.spec_hash, self.version, self.silent = spec_hash, version, silent
         self.telemetry_after_hello = telemetry_after_hello
         self.skip_seq_every = skip_seq_every
         self.garbage_hello_reply = garbage_hello_reply
         self.refuse_sets = refuse_sets
+        self.drop_replies = drop_replies      # answers to swallow, like a spent reply budget
         self.params = [[t.name, t.value, t.min, t.max]
                        for t in robot_description.load().tunables()]
         self.mode = 0
@@ -95,6 +96,9 @@ class FakeRobot:
 
     def _answer(self, frame: P.Frame) -> None:
         m = frame.msg
+        if self.drop_replies and frame.name not in ("hello", "setpoint", "heartbeat"):
+            self.drop_replies -= 1
+            return
         ack = P.AckMsg(msg_id=m.ID, seq=frame.seq)
         if frame.name == "hello":
             if self.garbage_hello_reply:   # a hello_reply of some other spec: CRC differs

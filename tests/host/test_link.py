@@ -150,6 +150,14 @@ def test_set_mode_waits_for_ack_and_raises_on_nack(robot: Robot, fake: FakeRobot
         robot.set_mode("dance")
 
 
+def test_a_lost_reply_is_recovered_by_resending(robot: Robot, fake: FakeRobot) -> None:
+    fake.drop_replies = 1
+    robot.set_mode("balance")
+    fake.drop_replies = 2
+    assert robot.param_get("k_alpha").name == "k_alpha"
+    assert sum(isinstance(m, P.ParamGetMsg) for m in fake.received) == 3
+
+
 def test_fire_and_forget_commands_reach_the_robot(robot: Robot, fake: FakeRobot) -> None:
     robot.send_setpoint(0.2, -0.1, 0.01)
     robot.send_heartbeat()

@@ -82,8 +82,9 @@ def test_pacer_is_the_same_at_any_telemetry_rate() -> None:
 
 # --- a lockstep fake robot --------------------------------------------------------------------
 class ClockedRobot(FakeRobot):
-    """Sends telemetry every 20 ms of its own time. In mode track it advances only once it
-    holds a point for the next instant (or after ``guard`` s of wall time: starvation)."""
+    """Sends telemetry every 20 ms of its own time. Once the host streams points, it
+    advances only when it holds a point for the next instant (or after ``guard`` s of wall
+    time: starvation), so the host's pacing, not this machine's speed, sets the pace."""
 
     STEP_US = 20_000
 
@@ -128,7 +129,7 @@ class ClockedRobot(FakeRobot):
         while not self._stop.is_set():
             nxt = self.t_us + self.STEP_US
             with self._cv:
-                if self.mode == P.Mode.TRACK:
+                if self.points:
                     self._cv.wait_for(lambda n=nxt: self._newest() >= n // 1000
                                       or self._stop.is_set(), timeout=self.guard)
                 else:
