@@ -4,6 +4,7 @@
     model = protocol.load()                    # parsed, validated, laid out (cached)
     protocol.generate_c("build/gen/proto")     # -> [balbot_proto.h, balbot_proto.c]
     protocol.generate_py("build/gen/proto")    # -> [balbot_proto.py]
+    protocol.generate_md("build/gen/proto")    # -> [protocol.md], the reference tables
 
 or ``python -m codegen.protocol --out build/gen/proto``.
 """
@@ -16,7 +17,7 @@ from pathlib import Path
 from codegen.protocol.model import Protocol
 from codegen.protocol.parser import SpecError, parse
 
-__all__ = ["SPEC_PATH", "Protocol", "SpecError", "load", "generate_c", "generate_py"]
+__all__ = ["SPEC_PATH", "Protocol", "SpecError", "load", "generate_c", "generate_py", "generate_md"]
 
 SPEC_PATH = Path(__file__).resolve().parent.parent / "protocol.toml"
 
@@ -41,3 +42,9 @@ def generate_py(outdir: Path | str, spec: Path | str | None = None) -> list[Path
     """Write the standalone Python codec tables balbot_proto.py into ``outdir``."""
     from codegen.protocol import emit_py
     return emit_py.generate(load(spec), Path(outdir))
+
+
+def generate_md(outdir: Path | str, spec: Path | str | None = None) -> list[Path]:
+    """Write protocol.md (message and enum tables with offsets and units) into ``outdir``."""
+    from codegen.protocol import emit_md
+    return emit_md.generate(load(spec), Path(outdir))

@@ -1,18 +1,19 @@
-"""``python -m codegen.protocol --out DIR [--spec FILE] [--lang c,py]``"""
+"""``python -m codegen.protocol --out DIR [--spec FILE] [--lang c,py,md]``"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from codegen.protocol import SpecError, generate_c, generate_py, load
+from codegen.protocol import SpecError, generate_c, generate_md, generate_py, load
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m codegen.protocol", description=__doc__)
     ap.add_argument("--out", required=True, help="output folder, e.g. build/gen/proto")
     ap.add_argument("--spec", default=None, help="protocol spec (default codegen/protocol.toml)")
-    ap.add_argument("--lang", default="c,py", help="comma list of c, py (default both)")
+    ap.add_argument("--lang", default="c,py,md",
+                    help="comma list of c, py, md (default all three)")
     args = ap.parse_args(argv)
     try:
         model = load(args.spec)
@@ -22,6 +23,8 @@ def main(argv: list[str] | None = None) -> int:
             paths += generate_c(args.out, args.spec)
         if "py" in langs:
             paths += generate_py(args.out, args.spec)
+        if "md" in langs:
+            paths += generate_md(args.out, args.spec)
     except SpecError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
