@@ -151,6 +151,11 @@ int emu_plant_truth(const double *x, const double *u, const double *d, double tr
     return [Path(c), glue], nx
 
 
+def _board_file(path: Path) -> bool:
+    """The OpenCR board layer (hal_opencr.*): the one part the emulator replaces."""
+    return "opencr" in path.name or "opencr" in path.parts
+
+
 def firmware_sources(robot: Robot, outdir: Path) -> FirmwareSources:
     """Render the firmware sketch (the firmware generator, as `balbot gen` does) and return
     its portable sources: everything in the sketch's src/ but the OpenCR board layer."""
@@ -160,10 +165,10 @@ def firmware_sources(robot: Robot, outdir: Path) -> FirmwareSources:
         raise BuildError(f"the firmware generator is not available yet ({exc})") from None
     sketch = Path(render_sketch(robot, outdir))
     src = sketch / "src" if (sketch / "src").is_dir() else sketch
-    sources = sorted(p for p in src.rglob("*.c") if "opencr" not in p.parts)
+    sources = sorted(p for p in src.rglob("*.c") if not _board_file(p))
     if not sources:
         raise BuildError(f"{src}: the rendered sketch has no C sources")
-    incs = sorted({p.parent for p in src.rglob("*.h") if "opencr" not in p.parts})
+    incs = sorted({p.parent for p in src.rglob("*.h") if not _board_file(p)})
     return FirmwareSources(sources, incs, sketch)
 
 
@@ -207,7 +212,11 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     flags = [*WARN, "-I" + str(EMU_DIR)] + [f"-I{d}" for d in include_dirs]
     if kind == "fuzz":
         flags += ["-O1", "-g", "-fsanitize=fuzzer,address,undefined",
-                  "-fno-sanitize-recover=undefined"]
+                  "-fno-sanitize-recover=undefined",
+                  # clang (unlike gcc) flags unused `static inline` helpers in a .c file; the
+                  # generated codec (templates/proto/balbot_proto.c.j2) has some. Drop this
+                  # once the template emits only the helpers it uses.
+                  "-Wno-unused-function"]
     else:
         flags += ["-O2"] + (SANITIZE if sanitize else [])
     if kind == "lib":
@@ -219,8 +228,10 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     name = {"lib": "libbalbot_emu.so", "selftest": "emu_selftest", "fuzz": "fuzz_link"}[kind]
     target = out / tag / name
     manifest = out / tag / "manifest.json"
+    fw_files = [*core.sources, *(h for d in core.include_dirs for h in sorted(Path(d).glob("*.h"))
+                                 if not _board_file(h))]
     firmware_inputs = {str(p.relative_to(core.sketch_dir) if core.sketch_dir else p.name):
-                       _sha256(p) for p in core.sources}
+                       _sha256(p) for p in fw_files}
     result = EmuBuild(target, kind, sanitize, firmware_inputs, inputs, nx)
     if target.exists() and manifest.exists():
         try:
