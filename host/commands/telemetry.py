@@ -75,19 +75,34 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _view(tel: dict[str, Any], stats: LinkStats, frames: int) -> Table:
-    t = Table("field", "value", "unit", title=f"telemetry seq {tel['seq']}, {frames} frames, "
-              f"{stats.seq_gaps} missing, {stats.crc_errors} CRC errors", min_width=60)
+def _view(tel: dict[str, Any], stats: LinkStats, frames: int, columns: int = 3) -> Table:
+    """All fields in a compact grid (``columns`` name/value pairs per row) so the whole
+    frame fits a 24-line terminal."""
+    t = Table(title=f"telemetry seq {tel['seq']}: {frames} frames, {stats.seq_gaps} lost, "
+              f"{stats.crc_errors} CRC errors", show_header=False, box=None, padding=(0, 1))
+    for _ in range(columns):
+        t.add_column(style="cyan", justify="right")
+        t.add_column(min_width=16)
     units = P.TelemetryMsg.UNITS
+    cells: list[str] = []
     for name in P.TelemetryMsg.FIELDS:
         v = tel[name]
         if name == "mode":
-            text = P.enum_name("mode", v)
+            text = f"[bold]{P.enum_name('mode', v)}[/]"
         elif name == "faults":
-            text = ", ".join(P.fault_names(v)) or "none"
+            text = f"[yellow]{', '.join(P.fault_names(v))}[/]" if v else "none"
         else:
             text = f"{v:.4g}" if isinstance(v, float) else str(v)
-        t.add_row(name, text, units.get(name, ""))
+            unit = units.get(name, "")
+            text += f" [dim]{unit}[/]" if unit and " " not in unit else ""
+        cells += [name, text]
+    rows = -(-len(P.TelemetryMsg.FIELDS) // columns)
+    for r in range(rows):
+        row: list[str] = []
+        for c in range(columns):
+            i = c * rows + r
+            row += cells[2 * i:2 * i + 2] if 2 * i < len(cells) else ["", ""]
+        t.add_row(*row)
     return t
 
 

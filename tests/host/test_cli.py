@@ -152,3 +152,18 @@ def test_plot_of_a_bad_file_is_one_clear_line(tmp_path: Path, capsys, content, m
         path.write_text(content)
     code, _, err = run(capsys, "plot", str(path), "-o", str(tmp_path / "x.png"))
     assert code == 2 and match in err
+
+
+def test_live_view_shows_every_field_in_a_24_line_terminal() -> None:
+    from rich.console import Console
+
+    from host.commands.telemetry import _view
+    from host.link import LinkStats
+    tel = {**P.to_dict(P.TelemetryMsg(mode=1, faults=0x41)), "seq": 5, "host_time": 0.0,
+           "lost_before": 0}
+    console = Console(record=True, width=120)
+    console.print(_view(tel, LinkStats(seq_gaps=2), 10))
+    text = console.export_text()
+    assert all(name in text for name in P.TelemetryMsg.FIELDS)
+    assert "balance" in text and "tilt, overrun" in text and "2 lost" in text
+    assert len(text.splitlines()) <= 20
