@@ -39,10 +39,13 @@ class Trajectory:
     mu: np.ndarray  # (n, 2) v, w
 
     def at(self, t: float) -> tuple[float, float, float, float, float]:
-        """Reference pose and velocities at time ``t`` (held after the end)."""
-        i = int(min(max(round(t / _DT), 0), len(self.t) - 1))
-        x, y, th = self.pose[i]
-        v, w = self.mu[i]
+        """Reference pose (interpolated between the 1 ms samples) and velocities at time
+        ``t``; held after the end."""
+        s = min(max(t / _DT, 0.0), len(self.t) - 1.0)
+        i = min(int(s), len(self.t) - 2)
+        a = s - i
+        x, y, th = (1 - a) * self.pose[i] + a * self.pose[i + 1]
+        v, w = self.mu[i] if a < 1 else self.mu[i + 1]
         return float(x), float(y), float(th), float(v), float(w)
 
     @property

@@ -1,0 +1,34 @@
+"""`balbot sim` as a user runs it."""
+
+import json
+
+import pytest
+
+from host.cli import main
+
+
+def test_sim_writes_metrics_json_and_plot(tmp_path, capsys):
+    js, png = tmp_path / "m.json", tmp_path / "p.png"
+    rc = main(["sim", "--trajectory", "line", "--duration", "3", "--json", str(js),
+               "--plot", str(png), "--plant-param", "body_mass=2.8"])
+    assert rc == 0
+    m = json.loads(js.read_text())
+    for key in ("fell", "max_pitch_deg", "final_pitch_deg", "final_position_error_m",
+                "final_heading_error_deg", "max_roll_deg", "realtime_factor"):
+        assert key in m
+    assert m["fell"] is False
+    assert png.stat().st_size > 10_000
+    assert json.loads(capsys.readouterr().out) == m
+
+
+@pytest.mark.parametrize("argv, match", [
+    (["--plant-param", "bogus=1"], "unknown robot parameter 'bogus'"),
+    (["--plant-param", "body_mass"], "expected NAME=VALUE"),
+    (["--param", "k1=99"], "outside"),
+    (["--param", "body_mass=3"], "not a live parameter"),
+    (["--trajectory", "nope.csv"], "does not exist"),
+    (["--duration", "0"], "positive"),
+])
+def test_sim_rejects_bad_input_with_a_clear_message(argv, match, capsys):
+    assert main(["sim", "--duration", "1", *argv]) == 2
+    assert match in capsys.readouterr().err
