@@ -141,3 +141,22 @@ def test_enum_helpers_name_values_and_fault_bits() -> None:
     assert P.enum_name("mode", 3) == "track" and P.enum_name("mode", 9) == "?(9)"
     assert P.fault_names(P.Fault.TILT | P.Fault.OVERRUN) == ["tilt", "overrun"]
     assert P.Mode.ONBOARD == 4 and P.NackCode.OUT_OF_RANGE.name == "OUT_OF_RANGE"
+
+
+def test_the_standalone_generated_module_is_the_codec_the_host_uses(tmp_path) -> None:
+    import importlib.util
+
+    from codegen import protocol
+    (path,) = protocol.generate_py(tmp_path)
+    spec = importlib.util.spec_from_file_location("balbot_proto_file", path)
+    assert spec and spec.loader
+    import sys
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["balbot_proto_file"] = mod
+    spec.loader.exec_module(mod)
+    assert mod.SPEC_HASH == P.SPEC_HASH
+    for msg_id, cls in mod.MESSAGES.items():
+        host_cls = P.MESSAGES[msg_id]
+        assert (cls.NAME, cls.CRC_EXTRA, cls.STRUCT.format) == \
+            (host_cls.NAME, host_cls.CRC_EXTRA, host_cls.STRUCT.format)
+        assert cls().pack() == host_cls().pack()
