@@ -14,6 +14,7 @@ bytes (with the robot times they arrived at) only.
 from __future__ import annotations
 
 import ctypes as C
+import os
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -252,12 +253,23 @@ class World:
 
     @classmethod
     def create(cls, robot: Robot | None = None, *, lib: Path | str | None = None,
-               **kw: Any) -> World:
+               private: bool = False, **kw: Any) -> World:
+        """Build (if needed) and load. ``private``: load a copy of the library, so this
+        world has its own firmware instance beside others in the same process."""
         from codegen.robot import load
         from hil.build import build_emulator
 
         robot = robot or load()
-        path = lib or build_emulator(robot).path
+        path = Path(lib or build_emulator(robot).path)
+        if private:
+            import shutil
+            import tempfile
+            fd, tmp = tempfile.mkstemp(prefix="balbot_emu_", suffix=".so")
+            os.close(fd)
+            shutil.copyfile(path, tmp)
+            world = cls(tmp, robot, **kw)
+            os.unlink(tmp)          # dlopen keeps the mapping; nothing left behind
+            return world
         return cls(path, robot, **kw)
 
     # time ---------------------------------------------------------------------------------
