@@ -72,21 +72,27 @@ def cobs_encode(data: bytes) -> bytes:
 
 
 def cobs_decode(data: bytes) -> bytes:
-    """Inverse of :func:`cobs_encode`; raises FrameError("malformed") on bad input."""
-    out = bytearray()
-    i, n = 0, len(data)
+    """Inverse of :func:`cobs_encode`; raises FrameError("malformed") on bad input.
+
+    Hops from code byte to code byte only: each code position becomes the zero that
+    precedes its block (none after a full 0xFF block), then the first byte is dropped."""
+    out = bytearray(data)
+    drop: list[int] = []
+    i, n, after_ff = 0, len(data), False
     while i < n:
         code = data[i]
         if code == 0:
             raise FrameError("malformed", "zero byte inside a COBS frame")
-        end = i + code
-        if end > n:
+        if i + code > n:
             raise FrameError("malformed", "COBS block runs past the end of the frame")
-        out += data[i + 1:end]
-        i = end
-        if code != 0xFF and i < n:
-            out.append(0)
-    return bytes(out)
+        if after_ff:
+            drop.append(i)
+        out[i] = 0
+        after_ff = code == 0xFF
+        i += code
+    for j in reversed(drop):
+        del out[j]
+    return bytes(out[1:])
 
 
 def frame_crc(msg_id: int, seq: int, payload: bytes, extra: int) -> int:

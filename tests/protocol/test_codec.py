@@ -35,6 +35,14 @@ def test_cobs_round_trips_any_bytes(data: bytes) -> None:
     assert P.cobs_decode(enc) == data
 
 
+@pytest.mark.parametrize("data", [b"", b"\x00", b"\x01" * 253, b"\x01" * 254,
+                                  b"\x01" * 254 + b"\x00", b"\x02" * 255, b"\x03" * 508,
+                                  b"\x00" * 300, (b"\x05" * 254 + b"\x00") * 3])
+def test_cobs_block_boundaries(data: bytes) -> None:
+    enc = P.cobs_encode(data)
+    assert b"\x00" not in enc and P.cobs_decode(enc) == data
+
+
 def test_crc_is_ccitt_false() -> None:
     assert P.crc16(b"123456789") == 0x29B1     # the catalogue check value
 
