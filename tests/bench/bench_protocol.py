@@ -3,9 +3,40 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import tempfile
 import time
+from pathlib import Path
 
+from codegen import protocol
 from host import protocol as P
+
+ARM = ["-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-sp-d16", "-mfloat-abi=softfp", "-Os"]
+
+
+def _cortex_m7_sizes() -> dict:
+    """Flash (text) of the codec and RAM of one parser, as the OpenCR build would see them."""
+    cc, nm = shutil.which("arm-none-eabi-gcc"), shutil.which("arm-none-eabi-nm")
+    if not cc or not nm:
+        return {}
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp)
+        protocol.generate_c(out)
+        (out / "probe.c").write_text('#include "balbot_proto.h"\n'
+                                     "char parser_size[sizeof(balbot_parser_t)];\n")
+        sizes: dict[str, dict[str, tuple[int, str]]] = {}
+        for src in ("balbot_proto.c", "probe.c"):
+            obj = out / (src + ".o")
+            subprocess.run([cc, "-std=c11", *ARM, f"-I{out}", "-c", str(out / src), "-o",
+                            str(obj)], check=True, capture_output=True)
+            lines = subprocess.run([nm, "-S", str(obj)], check=True, capture_output=True,
+                                   text=True).stdout.splitlines()
+            sizes[src] = {w[3]: (int(w[1], 16), w[2]) for w in map(str.split, lines)
+                          if len(w) == 4}
+        text = sum(n for n, kind in sizes["balbot_proto.c"].values() if kind in "tT")
+        parser = sizes["probe.c"]["parser_size"][0]
+    return {"c_codec_text_bytes_cortex_m7": text, "c_parser_ram_bytes_cortex_m7": parser}
 
 
 def run() -> dict:
@@ -39,6 +70,7 @@ def run() -> dict:
         "tx_burst_max_bytes": spec.tx_burst_max(),
         "usb_tx_buffer_bytes": spec.usb_tx_buffer,
         "telemetry_bytes_per_s_at_200hz": 200 * spec.by_name["telemetry"].frame_max,
+        **_cortex_m7_sizes(),
     }
 
 
