@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import serial
-from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+from dynamixel_sdk import COMM_SUCCESS, INST_PING, PacketHandler, PortHandler
 
 from host.errors import BalbotError, NoAnswerError, PortError
 
@@ -179,13 +179,16 @@ class DxlPort:
         self.close()
 
     def ping(self, dxl_id: int) -> tuple[int, int] | None:
-        """(model, firmware) of the servo with this ID, or None if nothing answered."""
-        data, result, _ = self._pk.readTxRx(self._port, dxl_id, ADDR_MODEL_NUMBER, 7)
-        if result != COMM_SUCCESS:
-            # A servo that answers PING but not READ (Status Return Level 0) still counts.
-            model, result, _ = self._pk.ping(self._port, dxl_id)
-            return (model, -1) if result == COMM_SUCCESS else None
-        return data[0] | data[1] << 8, data[ADDR_FIRMWARE_VERSION]
+        """(model, firmware) of the servo with this ID, or None if nothing answered.
+
+        The SDK's ping() drops the firmware byte of the status packet, so the packet is
+        sent here with its txRxPacket (one timeout, not two, for an absent ID)."""
+        tx = [0] * 10
+        tx[4], tx[5], tx[7] = dxl_id, 3, INST_PING        # ID, LENGTH_L (3), INSTRUCTION
+        rx, result, _ = self._pk.txRxPacket(self._port, tx)
+        if result != COMM_SUCCESS or rx is None or len(rx) < 14:
+            return None
+        return rx[9] | rx[10] << 8, rx[11]                # PARAMETER0+1..+3
 
     def broadcast_ping(self) -> dict[int, tuple[int, int]]:
         """ID -> (model, firmware) of every servo that answered at this baud."""

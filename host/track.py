@@ -109,9 +109,9 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
     if duration <= 0 or rate_hz <= 0 or lookahead < 1.0 / rate_hz:
         raise ValueError("need duration > 0 and lookahead >= one point period (1/rate)")
     clock = RobotClock()
-    tel = _next(robot, timeout)
-    now_ms = clock.update(tel["t_us"]) // 1000
-    if tel["mode"] == P.Mode.IDLE:
+    batch = _batch(robot, timeout)              # drained: pace from the newest frame
+    now_ms = clock.update(batch[-1]["t_us"]) // 1000
+    if batch[-1]["mode"] == P.Mode.IDLE:
         robot.set_mode("balance", controller=controller)
     # The first point must fall within the first batch: a robot in mode track with no
     # point ahead of it is starved.
@@ -126,28 +126,32 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
         for point in pacer.due(now_ms):
             robot.send_traj_point(*point)
         robot.set_mode("track", controller=controller)
-        while True:
-            tel = _next(robot, timeout)
-            now_ms = clock.update(tel["t_us"]) // 1000
+        while not why and not pacer.finished(now_ms):
+            # Every frame is logged, but points are paced from the newest one: a host
+            # that fell behind catches up at once instead of feeding stale times.
+            batch = _batch(robot, timeout)
+            for tel in batch:
+                t_ms = clock.update(tel["t_us"]) // 1000
+                if tel["mode"] == P.Mode.TRACK and t_ms >= pacer.t0_ms:
+                    tel = dict(tel, t=(t_ms - pacer.t0_ms) / 1000.0)
+                    log.append(tel)
+                    starved += bool(tel["faults"] & P.Fault.TRACK_STARVED)
+                    if progress is not None:
+                        progress(tel["t"], tel)
+                    if _is_fallen(tel, fall_rad):
+                        why = f"fell at t = {tel['t']:.2f} s"
+                elif log and tel["mode"] != P.Mode.TRACK:
+                    why = f"the robot left mode track (now {P.enum_name('mode', tel['mode'])})"
+                if why or pacer.finished(t_ms):
+                    break
+            now_ms = t_ms
+            if why or pacer.finished(now_ms):
+                break
             for point in pacer.due(now_ms):
                 robot.send_traj_point(*point)
             if now_ms - heartbeat_ms >= 100:      # points may not count as a heartbeat
                 robot.send_heartbeat()
                 heartbeat_ms = now_ms
-            if tel["mode"] == P.Mode.TRACK and now_ms >= pacer.t0_ms:
-                tel = dict(tel, t=(now_ms - pacer.t0_ms) / 1000.0)
-                log.append(tel)
-                starved += bool(tel["faults"] & P.Fault.TRACK_STARVED)
-                if progress is not None:
-                    progress(tel["t"], tel)
-                if _is_fallen(tel, fall_rad):
-                    why = f"fell at t = {tel['t']:.2f} s"
-                    break
-            elif log and tel["mode"] != P.Mode.TRACK:
-                why = f"the robot left mode track (now {P.enum_name('mode', tel['mode'])})"
-                break
-            if pacer.finished(now_ms):
-                break
     except BaseException:
         _stop(robot, controller, quiet=True)   # the original error is the one to see
         raise
@@ -162,11 +166,15 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
     return TrackResult(m, np.array([r["t"] for r in log]), log, pacer.sent, starved, why)
 
 
-def _next(robot: Any, timeout: float) -> dict[str, Any]:
+def _batch(robot: Any, timeout: float) -> list[dict[str, Any]]:
+    """The next telemetry frame (waiting up to ``timeout``) and all queued behind it."""
     tel = robot.read_telemetry(timeout=timeout)
     if tel is None:
         raise NoAnswerError(f"no telemetry from the robot for {timeout:g} s")
-    return tel
+    batch = [tel]
+    while (more := robot.read_telemetry(timeout=0)) is not None:
+        batch.append(more)
+    return batch
 
 
 def _stop(robot: Any, controller: str, quiet: bool = False) -> None:

@@ -17,6 +17,7 @@ from dynamixel_sdk import (
     PacketHandler,
     PortHandler,
     Protocol2PacketHandler,
+    port_handler,
 )
 
 from codegen.robot import load
@@ -244,7 +245,10 @@ def test_robot_servos_are_configured_as_the_description_says() -> None:
 
 # --- the real SDK over a pty -------------------------------------------------------------
 @pytest.fixture
-def sdk() -> Iterator[tuple[DxlBus, PortHandler, PacketHandler]]:
+def sdk(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[DxlBus, PortHandler, PacketHandler]]:
+    # The SDK waits 2 * LATENCY_TIMER + 2 ms for a status packet (34 ms by default): make
+    # that a failure guard a loaded machine cannot miss, not a race.
+    monkeypatch.setattr(port_handler, "LATENCY_TIMER", 100)
     old = sys.getswitchinterval()
     sys.setswitchinterval(0.0005)      # the SDK busy-waits; let the bus thread answer soon
     with open_pty() as pty:

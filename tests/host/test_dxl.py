@@ -8,6 +8,7 @@ import termios
 from collections.abc import Iterator
 
 import pytest
+from dynamixel_sdk import port_handler
 
 from hil.dxl_bus import Addr, DxlBus, Servo, open_pty
 from host import dxl
@@ -32,6 +33,14 @@ class Bench:
         s = self.bus.servo(dxl_id)
         assert s is not None, f"no servo {dxl_id}: {self.bus.servos}"
         return s
+
+
+@pytest.fixture(autouse=True)
+def generous_sdk_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The SDK waits 2 * LATENCY_TIMER + 2 ms for a status packet: 34 ms by default, which a
+    loaded CI machine can miss. 100 ms makes that wait a failure guard, not a race (an
+    absent servo then costs ~0.2 s)."""
+    monkeypatch.setattr(port_handler, "LATENCY_TIMER", 100)
 
 
 @pytest.fixture
