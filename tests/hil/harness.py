@@ -69,8 +69,13 @@ class Session:
         self.drain()
 
     def call(self, fn: Callable[..., T], *args: Any, step_s: float = 0.005,
-             wall_timeout: float = 60.0, **kw: Any) -> T:
-        """``fn(*args)`` in a thread while the emulator advances ``step_s`` at a time."""
+             wall_timeout: float = 60.0, gate: Callable[[], int | None] | None = None,
+             gate_margin_s: float = 0.06, gate_wait_s: float = 0.2, **kw: Any) -> T:
+        """``fn(*args)`` in a thread while the emulator advances ``step_s`` at a time.
+
+        ``gate()``: the robot time (us) the host has caught up with, or None. The emulator
+        then stays within ``gate_margin_s`` of it (lockstep with a streaming host), for at
+        most ``gate_wait_s`` wall per step (a host waiting on an ack must not deadlock)."""
         box: dict[str, Any] = {}
 
         def target() -> None:
@@ -82,11 +87,19 @@ class Session:
         th = threading.Thread(target=target, daemon=True)
         th.start()
         deadline = time.monotonic() + wall_timeout
+        margin = int(gate_margin_s * 1e6)
         while th.is_alive():
             if time.monotonic() > deadline:
                 raise TimeoutError(f"{fn} did not return within {wall_timeout} s (wall)")
+            if gate is not None:
+                held = time.monotonic() + gate_wait_s
+                while th.is_alive() and time.monotonic() < held:
+                    seen = gate()
+                    if seen is None or self.t_us < seen + margin:
+                        break
+                    th.join(0.0002)
             self.step(step_s)
-            th.join(0.0005)
+            th.join(0.0001)
         if "error" in box:
             raise box["error"]
         return box["value"]
