@@ -27,9 +27,18 @@ from hil import metrics as metrics_mod
 from host import protocol as P
 from host.errors import NoAnswerError
 
-__all__ = ["RobotClock", "Pacer", "TrackResult", "track"]
+__all__ = ["RobotClock", "Pacer", "TrackResult", "track", "max_lookahead",
+           "ROBOT_QUEUE_POINTS"]
 
 _U32 = 1 << 32
+#: Future points the firmware queues (TRACK_RING in firmware/core/balbot.c); a longer
+#: lookahead would make it drop the oldest queued points, i.e. the ones due next.
+ROBOT_QUEUE_POINTS = 16
+
+
+def max_lookahead(rate_hz: float) -> float:
+    """The longest lookahead whose points fit the robot's queue (one slot spare)."""
+    return (ROBOT_QUEUE_POINTS - 2) / rate_hz
 
 
 class RobotClock:
@@ -106,8 +115,9 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
           progress: Callable[[float, dict[str, Any]], None] | None = None) -> TrackResult:
     """Follow ``traj`` (``.at(t) -> (x, y, theta, v, w)``) for ``duration`` s of robot time;
     always ends in mode balance. Metrics come from the frames sent while in mode track."""
-    if duration <= 0 or rate_hz <= 0 or lookahead < 1.0 / rate_hz:
-        raise ValueError("need duration > 0 and lookahead >= one point period (1/rate)")
+    if duration <= 0 or rate_hz <= 0 or not 1.0 / rate_hz <= lookahead <= max_lookahead(rate_hz):
+        raise ValueError(f"need duration > 0 and lookahead within {1.0 / rate_hz:g}.."
+                         f"{max_lookahead(rate_hz):g} s at {rate_hz:g} points/s")
     clock = RobotClock()
     batch = _batch(robot, timeout)              # drained: pace from the newest frame
     now_ms = clock.update(batch[-1]["t_us"]) // 1000

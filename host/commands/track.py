@@ -24,7 +24,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--rate", type=float, default=50.0,
                    help="reference points per second of robot time (default 50)")
     p.add_argument("--lookahead", type=float, default=0.15,
-                   help="how far ahead of the robot's clock points are sent, s (default 0.15)")
+                   help="how far ahead of the robot's clock points are sent, s (default "
+                        "0.15; at most 14 point periods: the robot queues 16 points)")
     p.add_argument("--json", metavar="FILE.json", help="write the metrics here")
     p.set_defaults(func=run)
 
@@ -33,15 +34,18 @@ def run(args: argparse.Namespace) -> int:
     from codegen.robot import load
     from hil.trajectories import TrajectoryError, make
     from host.link import Robot, default_port
-    from host.track import track
+    from host.track import ROBOT_QUEUE_POINTS, max_lookahead, track
 
     if args.duration <= 0:
         raise BalbotError("--duration must be positive")
     if not 1.0 <= args.rate <= 200.0:
         raise BalbotError("--rate must be within 1..200 points per second")
-    if not 1.0 / args.rate <= args.lookahead <= 5.0:
-        raise BalbotError(f"--lookahead must be within {1.0 / args.rate:g}..5 s "
-                          "(at least one point period)")
+    longest = max_lookahead(args.rate)
+    if not 1.0 / args.rate <= args.lookahead <= longest:
+        raise BalbotError(f"--lookahead must be within {1.0 / args.rate:g}..{longest:g} s at "
+                          f"--rate {args.rate:g}: at least one point period, and no more "
+                          f"points than the robot queues ({ROBOT_QUEUE_POINTS}); for a fast "
+                          "emulator lower --rate and raise --lookahead")
     try:
         traj = make(args.trajectory, load(), duration=args.duration + args.lookahead + 1.0)
     except TrajectoryError as exc:

@@ -210,6 +210,11 @@ def test_a_silent_robot_is_reported() -> None:
             track(robot, Line(), duration=1.0, timeout=0.3)
 
 
-def test_track_rejects_a_lookahead_shorter_than_a_point_period(capsys: Any) -> None:
-    assert main(["track", "--port", "/dev/null", "--rate", "10", "--lookahead", "0.05"]) == 2
-    assert "--lookahead must be within 0.1..5 s" in capsys.readouterr().err
+@pytest.mark.parametrize(("rate", "lookahead", "why"), [
+    ("10", "0.05", "within 0.1..1.4 s"),            # shorter than a point period
+    ("50", "0.5", "no more points than the robot queues (16)"),
+])
+def test_track_rejects_a_lookahead_the_robot_cannot_use(capsys: Any, rate: str,
+                                                        lookahead: str, why: str) -> None:
+    assert main(["track", "--port", "/dev/null", "--rate", rate, "--lookahead", lookahead]) == 2
+    assert why in capsys.readouterr().err
