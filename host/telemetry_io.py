@@ -39,14 +39,17 @@ class CsvRecorder:
         self._writer.writerow(COLUMNS)
 
     def write(self, tel: dict[str, Any]) -> None:
-        row = []
-        for c in COLUMNS:
-            v = tel[c]
-            row.append(repr(v) if isinstance(v, float) else v)
-        self._writer.writerow(row)
-        self.rows += 1
-        if self.rows % self._flush_every == 0:
-            self._file.flush()
+        # repr() of a float is exact: the CSV holds the f32 the robot sent, bit for bit.
+        row = [repr(v) if isinstance(v, float) else v for v in (tel[c] for c in COLUMNS)]
+        try:
+            self._writer.writerow(row)
+            self.rows += 1
+            if self.rows % self._flush_every == 0:
+                self._file.flush()
+        except OSError as exc:           # disk full, removed drive: stop loudly
+            from host.errors import BalbotError
+            raise BalbotError(f"writing {self.path} failed after {self.rows} rows: "
+                              f"{exc.strerror}") from None
 
     def close(self) -> None:
         self._file.close()
