@@ -226,3 +226,34 @@ def test_list_ports_marks_opencr(monkeypatch) -> None:
     assert [(p.device, p.is_opencr) for p in ports] == [("/dev/ttyACM0", True),
                                                          ("/dev/ttyUSB0", False)]
     assert link.default_port(None) == "/dev/ttyACM0"
+
+
+def test_any_pyserial_url_works_socket_for_a_robot_on_the_network() -> None:
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+
+    def answer() -> None:
+        conn, _ = server.accept()
+        dec = P.Decoder()
+        with conn:
+            while True:
+                data = conn.recv(4096)
+                if not data:
+                    return
+                for f in dec.feed(data):
+                    if f.name == "hello":
+                        reply = P.HelloReplyMsg(protocol_version=P.PROTOCOL_VERSION,
+                                                spec_hash=P.SPEC_HASH, firmware_version="tcp")
+                        conn.sendall(P.encode(reply, 0))
+
+    th = threading.Thread(target=answer, daemon=True)
+    th.start()
+    try:
+        with Robot.connect(f"socket://127.0.0.1:{port}", timeout=2.0) as r:
+            assert r.info.firmware_version == "tcp"
+    finally:
+        server.close()
+    th.join(timeout=2)
