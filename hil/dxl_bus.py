@@ -656,22 +656,24 @@ class DxlBus:
         out = bytearray()
         for s in targets:
             out += self._unicast(s, inst, params)
-        self.stats.status_sent += out.count(HEADER + b"\x00")
         return bytes(out)
+
+    def _status(self, s: Servo, err: int, params: bytes = b"") -> bytes:
+        self.stats.status_sent += 1
+        return _status(s.id, s.status_error(err), params)
 
     def _reply(self, s: Servo, inst: int, err: int, params: bytes = b"") -> bytes:
         level = s.get(A.STATUS_RETURN_LEVEL)
         if inst != Inst.PING and (level == 0 or (level == 1 and inst != Inst.READ)):
             return b""
-        return _status(s.id, s.status_error(err), params)
+        return self._status(s, err, params)
 
     def _unicast(self, s: Servo, inst: int, p: bytes) -> bytes:
-        reply_id = s.id
         if inst == -1:
-            return _status(reply_id, s.status_error(Err.CRC))
+            return self._status(s, Err.CRC)
         if inst == Inst.PING:
-            return _status(reply_id, s.status_error(Err.NONE),
-                           struct.pack("<HB", s.get(A.MODEL_NUMBER), s.get(A.FIRMWARE_VERSION)))
+            return self._status(s, Err.NONE, struct.pack("<HB", s.get(A.MODEL_NUMBER),
+                                                        s.get(A.FIRMWARE_VERSION)))
         if inst == Inst.READ:
             if len(p) != 4:
                 return self._reply(s, inst, Err.DATA_LENGTH)
@@ -746,7 +748,6 @@ class DxlBus:
         elif inst == Inst.FACTORY_RESET and len(p) == 1:
             for s in servos:
                 s.factory_reset(p[0])
-        self.stats.status_sent += out.count(HEADER + b"\x00")
         return bytes(out)
 
     # the fd ---------------------------------------------------------------------------

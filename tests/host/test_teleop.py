@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 import math
+import os
+import termios
 import time
 from typing import Any
 
@@ -17,6 +19,7 @@ from host.teleop import (
     Limits,
     LineKeys,
     Setpoint,
+    TtyKeys,
     apply_key,
     decode_keys,
     drive,
@@ -97,6 +100,25 @@ def test_decode_keys_keeps_a_split_escape_sequence_for_the_next_read() -> None:
 
 def test_decode_keys_drops_unknown_escape_sequences() -> None:
     assert decode_keys(b"\x1b[1;5Cq") == (["q"], b"")
+
+
+def test_tty_keys_reads_a_terminal_in_cbreak_mode_and_restores_it() -> None:
+    master, slave = os.openpty()
+    try:
+        with os.fdopen(os.dup(slave), "r") as stream:
+            before = termios.tcgetattr(slave)
+            with TtyKeys(stream) as keys:
+                assert not termios.tcgetattr(slave)[3] & termios.ICANON
+                os.write(master, b"\x1b[A\x1b[5~ q")
+                got: list[str] = []
+                deadline = time.monotonic() + 5.0
+                while "q" not in got and time.monotonic() < deadline:
+                    got += keys.poll(0.1)
+            assert got == ["up", "pgup", "space", "q"]
+            assert termios.tcgetattr(slave) == before
+    finally:
+        os.close(master)
+        os.close(slave)
 
 
 def test_line_keys_reads_words_and_ends_with_eof() -> None:
