@@ -283,7 +283,7 @@ def instruction_packet(dxl_id: int, inst: int, params: bytes = b"") -> bytes:
     return _packet(dxl_id, bytes([inst]) + params)
 
 
-def _status(dxl_id: int, error: int, params: bytes = b"") -> bytes:
+def _status_packet(dxl_id: int, error: int, params: bytes = b"") -> bytes:
     return _packet(dxl_id, bytes([Inst.STATUS, error]) + params)
 
 
@@ -660,7 +660,7 @@ class DxlBus:
 
     def _status(self, s: Servo, err: int, params: bytes = b"") -> bytes:
         self.stats.status_sent += 1
-        return _status(s.id, s.status_error(err), params)
+        return _status_packet(s.id, s.status_error(err), params)
 
     def _reply(self, s: Servo, inst: int, err: int, params: bytes = b"") -> bytes:
         level = s.get(A.STATUS_RETURN_LEVEL)
