@@ -13,6 +13,7 @@ import time
 from codegen import robot as robot_description
 from host import teleop
 from host.commands.info import add_port_arguments
+from host.errors import BalbotError
 from host.link import Robot, default_port
 
 
@@ -32,7 +33,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if not 1.0 <= args.rate <= 200.0:
-        raise SystemExit("balbot teleop: error: --rate must be within 1..200 per second")
+        raise BalbotError("--rate must be within 1..200 setpoints per second")
     base = teleop.Limits.from_robot(robot_description.load())
     limits = teleop.Limits(args.v_step, args.w_step, args.knee_step, base.v_max, base.w_max,
                            base.knee_min, base.knee_max)
