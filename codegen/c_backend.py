@@ -2,6 +2,7 @@
 the emulator's plant).
 
     generate_c([f, g], outdir, "balbot_blocks", real="float")  # -> [.h path, .c path]
+    generate_c(plant, outdir, "balbot_plant", real="double")  # libm, double everywhere
 
 Why not ``casadi.CodeGenerator`` with ``casadi_real=float``: it still calls the double
 functions (``sin``, ``tanh``, ``fmax``) and writes double literals, so every operation is
@@ -27,9 +28,46 @@ from typing import Literal
 import casadi as ca
 import numpy as np
 
-__all__ = ["generate_c", "c_name", "BlockSignature", "signature", "CBackendError"]
+__all__ = ["generate_c", "c_name", "BlockSignature", "signature", "CBackendError",
+           "content_hash"]
 
 Real = Literal["float", "double"]
+Math = Literal["builtin", "libm"]
+_BUILTIN_MATH = Path(__file__).resolve().parent / "templates" / "c_backend" / "builtin_math.c"
+_BUILTIN_OPS = {"sin": "balbot_sinf", "cos": "balbot_cosf", "atan": "balbot_atanf",
+                "atan2": "balbot_atan2f", "asin": "balbot_asinf", "acos": "balbot_acosf"}
+
+
+def _builtin_sections() -> dict[str, tuple[list[str], str]]:
+    """name -> (dependencies, C text) of builtin_math.c's `//@ name: deps` sections."""
+    out: dict[str, tuple[list[str], str]] = {}
+    name, deps, body = "", [], []
+    for line in _BUILTIN_MATH.read_text().splitlines():
+        if line.startswith("//@"):
+            if name:
+                out[name] = (deps, "\n".join(body))
+            head, _, rest = line[3:].partition(":")
+            name, deps, body = head.strip(), rest.split(), []
+        else:
+            body.append(line)
+    if name:
+        out[name] = (deps, "\n".join(body))
+    return out
+
+
+def _builtin_code(used: set[str]) -> str:
+    sections = _builtin_sections()
+    order: list[str] = []
+
+    def visit(n: str) -> None:
+        if n in order:
+            return
+        for d in sections[n][0]:
+            visit(d)
+        order.append(n)
+    for n in sorted(used):
+        visit(n)
+    return "\n".join(sections[n][1] for n in order)
 
 _C_KEYWORDS = set(
     "auto break case char const continue default do double else enum extern float for goto "
@@ -114,13 +152,23 @@ class _Tmp:
     deps: tuple[str, ...]
 
 
-def _emit_body(f: ca.Function, sig: BlockSignature, real: Real) -> tuple[list[str], set[str]]:
-    """Lines of the function body and the set of inputs it reads."""
+def _emit_body(f: ca.Function, sig: BlockSignature, real: Real, math: Math,
+               builtins: set[str]) -> tuple[list[str], set[str]]:
+    """Lines of the function body and the set of inputs it reads; adds the builtin math
+    functions it calls to ``builtins``."""
     try:
         fx = f if f.is_a("SXFunction") else f.expand()
     except RuntimeError as exc:  # e.g. an integrator or a rootfinder inside
         raise CBackendError(f"{f.name()}: cannot expand to SX for C emission: {exc}") from None
+    xs = [ca.SX.sym(fx.name_in(i), fx.sparsity_in(i)) for i in range(fx.n_in())]
+    fx = ca.Function(fx.name(), xs, ca.cse(fx.call(xs)), fx.name_in(), fx.name_out())
     suf = "f" if real == "float" else ""
+
+    def fn(name: str) -> str:
+        if math == "builtin" and real == "float" and name in _BUILTIN_OPS:
+            builtins.add(_BUILTIN_OPS[name])
+            return _BUILTIN_OPS[name]
+        return name + suf
     zero, one = _literal(0.0, real), _literal(1.0, real)
     in_rows = [fx.sparsity_in(i).row() for i in range(fx.n_in())]
     out_rows = [fx.sparsity_out(i).row() for i in range(fx.n_out())]
@@ -171,9 +219,9 @@ def _emit_body(f: ca.Function, sig: BlockSignature, real: Real) -> tuple[list[st
         if op in _BINARY_OP:
             expr = f"{a} {_BINARY_OP[op]} {b}"
         elif op in _UNARY_FN:
-            expr = f"{_UNARY_FN[op]}{suf}({a})"
+            expr = f"{fn(_UNARY_FN[op])}({a})"
         elif op in _BINARY_FN:
-            expr = f"{_BINARY_FN[op]}{suf}({a}, {b})"
+            expr = f"{fn(_BINARY_FN[op])}({a}, {b})"
         elif op in _COMPARE:
             expr = f"({real})({a} {_COMPARE[op]} {b})"
         elif op == ca.OP_NOT:
@@ -239,8 +287,10 @@ def _prototype(sig: BlockSignature, real: Real) -> str:
     return f"void {sig.c_name}({', '.join(args)})"
 
 
-def content_hash(functions: list[ca.Function], real: Real) -> str:
-    h = hashlib.sha256(real.encode())
+def content_hash(functions: list[ca.Function], real: Real, math: Math = "libm") -> str:
+    h = hashlib.sha256(f"{real} {math}".encode())
+    if math == "builtin":
+        h.update(_BUILTIN_MATH.read_bytes())
     for f in functions:
         h.update(f.serialize().encode())
     return h.hexdigest()[:16]
@@ -252,25 +302,33 @@ def generate_c(
     basename: str,
     real: Real = "float",
     source: str = "codegen/controllers.py",
+    math: Math | None = None,
 ) -> list[Path]:
     """Write ``<outdir>/<basename>.h`` and ``.c`` defining one C function per CasADi function.
 
-    ``source`` names where the functions come from, for the banner. Returns the two paths.
+    ``source`` names where the functions come from, for the banner; ``math`` defaults to
+    "builtin" for float and "libm" for double. Returns the two paths.
     """
     if real not in ("float", "double"):
         raise CBackendError(f"real must be 'float' or 'double', got {real!r}")
+    math = math or ("builtin" if real == "float" else "libm")
+    if math not in ("builtin", "libm"):
+        raise CBackendError(f"math must be 'builtin' or 'libm', got {math!r}")
     if not re.fullmatch(r"[a-z_][a-z0-9_]*", basename):
         raise CBackendError(f"basename must be a lower-case C identifier, got {basename!r}")
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
-    digest = content_hash(functions, real)
+    digest = content_hash(functions, real, math)
     banner = (f"/* GENERATED by codegen/c_backend.py from {source} (CasADi {ca.__version__}),"
-              f" {real}; content hash {digest}. Do not edit. */\n")
+              f" {real}, {math} math; content hash {digest}. Do not edit. */\n")
     guard = f"{basename.upper()}_H"
     sigs = [signature(f) for f in functions]
     h = [banner, f"#ifndef {guard}", f"#define {guard}", "", "#ifdef __cplusplus",
          'extern "C" {', "#endif", ""]
-    c = [banner, f'#include "{basename}.h"', "", "#include <math.h>", ""]
+    c = [banner, f'#include "{basename}.h"', "", "#include <math.h>", "#include <stdbool.h>",
+         "#include <stdint.h>", ""]
+    builtins: set[str] = set()
+    bodies: list[str] = []
     for f, sig in zip(functions, sigs, strict=True):
         up = sig.c_name.upper()
         ins = ", ".join(f"{n}[{s}]" for n, s in sig.inputs)
@@ -280,14 +338,17 @@ def generate_c(
             h.append(f"#define {up}_{n.upper()}_N {s}")
         h.append(_prototype(sig, real) + ";")
         h.append("")
-        body, read = _emit_body(f, sig, real)
-        c.append(_prototype(sig, real) + " {")
+        body, read = _emit_body(f, sig, real, math, builtins)
+        bodies.append(_prototype(sig, real) + " {")
         for n, _ in sig.inputs:
             if n not in read:
-                c.append(f"  (void){n}; /* not used by this function */")
-        c.extend(body)
-        c.append("}")
-        c.append("")
+                bodies.append(f"  (void){n}; /* not used by this function */")
+        bodies.extend(body)
+        bodies.append("}")
+        bodies.append("")
+    if builtins:
+        c += [_builtin_code(builtins), ""]
+    c += bodies
     h += ["#ifdef __cplusplus", "}", "#endif", f"#endif /* {guard} */", ""]
     hp, cp = outdir / f"{basename}.h", outdir / f"{basename}.c"
     hp.write_text("\n".join(h))

@@ -159,11 +159,10 @@ def test_generated_float_code_calls_only_float_math(blocks: dict[str, ca.Functio
     from codegen import c_backend
 
     _, c = c_backend.generate_c(list(blocks.values()), tmp_path, "balbot_blocks")
-    text = c.read_text()
+    text = re.sub(r"/\*.*?\*/", "", c.read_text(), flags=re.S)  # code only
     double_calls = re.findall(r"\b(sin|cos|tan|exp|log|sqrt|pow|tanh|atan2|atan|asin|acos|"
                               r"fabs|floor|ceil|fmin|fmax|fmod|sinh|cosh|hypot)\(", text)
     assert double_calls == []
-    body = "\n".join(line for line in text.splitlines() if not line.startswith("/*"))
-    double_literals = re.findall(r"(?<![\w.])\d+\.\d*(?:e[+-]?\d+)?(?![\w.])", body)
+    double_literals = re.findall(r"(?<![\w.])\d+\.\d*(?:e[+-]?\d+)?(?![\w.])", text)
     assert double_literals == []
-    assert "float" in text and "double" not in body
+    assert "float" in text and "double" not in text

@@ -55,6 +55,56 @@ def test_float_output_uses_float_functions_and_literals(tmp_path: Path) -> None:
     assert "const float" in text and "double" not in text.split("*/", 1)[1]
 
 
+def test_libm_math_calls_the_float_libm(tmp_path: Path) -> None:
+    _, c = c_backend.generate_c([ops_function()], tmp_path, "balbot_ops", math="libm")
+    text = c.read_text()
+    assert " sinf(" in text and "balbot_sinf" not in text and "atan2f(" in text
+
+
+def test_builtin_math_is_used_for_trig_and_only_what_is_used_is_emitted(tmp_path: Path) -> None:
+    a = ca.SX.sym("a")
+    f = ca.Function("s", [a], [ca.sin(a)], ["a"], ["y"])
+    _, c = c_backend.generate_c([f], tmp_path, "balbot_s")
+    text = c.read_text()
+    assert "balbot_sinf(a[0])" in text
+    assert "static float balbot_sinf(" in text and "static float balbot_cosf(" not in text
+    assert "static float balbot_atanf(" not in text
+
+
+@pytest.mark.parametrize("fn", ["sin", "cos", "atan", "asin", "acos"])
+def test_builtin_math_is_within_three_ulp_of_double(fn: str, tmp_path: Path) -> None:
+    a = ca.SX.sym("a")
+    f = ca.Function("m", [a], [getattr(ca, fn)(a)], ["a"], ["y"])
+    lib = build_shared([f], tmp_path, basename="balbot_m")
+    lo, hi = (-1.0, 1.0) if fn in ("asin", "acos") else (-200.0, 200.0)
+    xs = np.concatenate([np.random.default_rng(5).uniform(lo, hi, 20000),
+                         np.linspace(lo, hi, 2001)]).astype(np.float32)
+    got = np.array([lib.call("m", np.array([v]))[0][0] for v in xs], float)
+    ref = getattr(np, {"asin": "arcsin", "acos": "arccos", "atan": "arctan"}.get(fn, fn))(
+        xs.astype(float))
+    # in float ulps of the result; sin/cos near a multiple of pi also get the period
+    # reduction's absolute error, a fraction of an ulp of the argument
+    ulp = np.spacing(np.abs(ref).astype(np.float32)).astype(float)
+    slack = np.abs(xs.astype(float)) * 2.0 ** -30 if fn in ("sin", "cos") else 0.0
+    err = np.abs(got - ref)
+    assert np.all(err <= 3 * ulp + slack), f"{fn}: worst {np.max((err - slack) / ulp):.2f} ulp"
+
+
+def test_builtin_atan2_matches_c_on_every_quadrant_and_signed_zero(tmp_path: Path) -> None:
+    y, x = ca.SX.sym("y"), ca.SX.sym("x")
+    f = ca.Function("a2", [y, x], [ca.atan2(y, x)], ["y", "x"], ["r"])
+    lib = build_shared([f], tmp_path, basename="balbot_a2")
+    pts = [(0.0, 1.0), (-0.0, 1.0), (0.0, -1.0), (-0.0, -1.0), (1.0, 0.0), (-1.0, 0.0),
+           (0.0, 0.0), (-0.0, -0.0), (3.0, -4.0), (-3.0, -4.0), (1e-30, -1.0), (5.0, 1e-30)]
+    rng = np.random.default_rng(9)
+    pts += [tuple(p) for p in rng.uniform(-10, 10, (2000, 2))]
+    for yv, xv in pts:
+        got = lib.call("a2", np.array([yv]), np.array([xv]))[0][0]
+        ref = np.arctan2(np.float32(yv), np.float32(xv)).astype(float)
+        assert abs(got - ref) <= 3e-7 * max(1.0, abs(ref)), (yv, xv, got, ref)
+        assert np.signbit(got) == np.signbit(ref) or ref != 0.0, (yv, xv)
+
+
 def test_double_output_uses_double_functions(tmp_path: Path) -> None:
     _, c = c_backend.generate_c([ops_function()], tmp_path, "balbot_ops", real="double")
     text = c.read_text()
@@ -67,7 +117,7 @@ def test_symbols_are_prefixed_and_banner_names_source_and_hash(tmp_path: Path) -
         in h.read_text()
     first = c.read_text().splitlines()[0]
     assert "GENERATED" in first and "from tests" in first
-    assert c_backend.content_hash([ops_function()], "float") in first
+    assert c_backend.content_hash([ops_function()], "float", "builtin") in first
 
 
 def test_outputs_may_alias_inputs(tmp_path: Path) -> None:
