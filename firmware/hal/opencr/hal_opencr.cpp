@@ -27,8 +27,10 @@
 #include "hal.h"
 #include "hal_opencr.h"
 
-/* OpenCR core (variants/OpenCR, hw/usb_cdc/vcp.c): free space of the USB CDC TX buffer. */
-extern "C" uint32_t vcp_write_available(void);
+/* OpenCR core (variants/OpenCR/hw/usb_cdc/usbd_cdc_interface.c): free bytes of the 2 KB
+ * USB CDC TX ring. Not in a public header; if a core version makes it static, this fails
+ * to link (loudly) rather than letting Serial.write busy-wait. */
+extern "C" uint32_t CDC_Itf_TxAvailable(void);
 
 namespace {
 
@@ -166,8 +168,8 @@ size_t hal_serial_read(uint8_t *buf, size_t max) {
 
 size_t hal_serial_tx_free(void) {
   if (!Serial) return 0; /* no host (DTR not set): the CDC layer would drop the bytes */
-  const uint32_t avail = vcp_write_available();
-  return avail > 0 ? avail - 1u : 0u; /* the CDC write refuses length >= available */
+  const uint32_t avail = CDC_Itf_TxAvailable();
+  return avail > 0 ? avail - 1u : 0u; /* CDC_Itf_Write refuses length >= available */
 }
 
 size_t hal_serial_write(const uint8_t *buf, size_t len) {

@@ -14,7 +14,7 @@
 extern "C" {
 uint32_t millis(void) { return 0; }
 uint32_t micros(void) { return 0; }
-uint32_t vcp_write_available(void) { return 0; }
+uint32_t CDC_Itf_TxAvailable(void) { return 0; }
 }
 float getPowerInVoltage(void) { return 0.0f; }
 void USBSerial::begin(uint32_t) {}
