@@ -29,9 +29,12 @@ class SketchBuild:
     elf: Path | None = None
 
 
-def build_sketch(out: Path, link: bool = False) -> SketchBuild:
+def build_sketch(out: Path, link: bool = False, c_std: str = "gnu11",
+                 cxx_std: str = "gnu++11") -> SketchBuild:
     """Render the sketch into ``out`` and compile every source with the OpenCR flags and
-    -Werror: C files as gnu11, the OpenCR layer as gnu++11 against OPENCR_API."""
+    -Werror: C files as ``c_std``, the OpenCR layer and the .ino as ``cxx_std`` against
+    OPENCR_API. (The OpenCR core's platform.txt compiles C as gnu99 and C++ with gcc 5.4's
+    default, gnu++98: the target tests build both ways.)"""
     sketch = firmware.render_sketch(robot_description.load(), out)
     src = sketch / "src"
     objs: dict[str, Path] = {}
@@ -40,9 +43,9 @@ def build_sketch(out: Path, link: bool = False) -> SketchBuild:
     common = [*ARM_FLAGS, *WARNINGS, "-ffunction-sections", "-fdata-sections", f"-I{src}"]
     for c in sorted(src.glob("*.c")):
         o = obj_dir / (c.name + ".o")
-        compile_c([ARM_CC, "-std=gnu11", *common, "-c", str(c), "-o", str(o)])
+        compile_c([ARM_CC, f"-std={c_std}", *common, "-c", str(c), "-o", str(o)])
         objs[c.name] = o
-    cxx = [ARM_CXX, "-std=gnu++11", *common, "-fno-exceptions", "-fno-rtti",
+    cxx = [ARM_CXX, f"-std={cxx_std}", *common, "-fno-exceptions", "-fno-rtti",
            f"-I{OPENCR_API}"]
     for cpp in sorted(src.glob("*.cpp")):
         o = obj_dir / (cpp.name + ".o")

@@ -50,6 +50,12 @@ def test_every_sketch_source_cross_compiles_with_the_opencr_flags(
     assert sketch_build.elf is not None and sketch_build.elf.stat().st_size > 0
 
 
+def test_the_sketch_also_builds_with_the_opencr_cores_own_standards(
+        arm_toolchain: None, tmp_path: Path) -> None:
+    b = build_sketch(tmp_path, c_std="gnu99", cxx_std="gnu++98")
+    assert "hal_opencr.cpp" in b.objects and "balbot.c" in b.objects
+
+
 def test_no_double_precision_helper_on_the_control_path(sketch_build: SketchBuild) -> None:
     for name in CONTROL_PATH_SOURCES:
         assert double_helpers(sketch_build.objects[name]) == [], name

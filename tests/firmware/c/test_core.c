@@ -282,6 +282,23 @@ static void track_propagates_the_latest_due_point(void) {
   CHECK(st->qr[0] > 0.1f, "x_ref %f: last point not propagated", (double)st->qr[0]);
 }
 
+static void a_restarted_point_stream_replaces_the_queue(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float mu[2] = {0.0f, 0.0f};
+  const uint64_t t = fake.now_us;
+  for (int i = 1; i <= 20; ++i) { /* more than the ring holds: the oldest go */
+    const float q[3] = {(float)i, 0.0f, 0.0f};
+    balbot_push_reference(t + (uint64_t)i * 1000000u, q, mu);
+  }
+  const float q0[3] = {-5.0f, 0.0f, 0.0f}; /* older than the newest: a new stream */
+  balbot_push_reference(t + 10000u, q0, mu);
+  run_for(50000);
+  CHECK(fabsf(st->qr[0] + 5.0f) < 1e-6f, "x_ref %f, expected the new stream's -5",
+        (double)st->qr[0]);
+  CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "old points still queued");
+}
+
 static void onboard_starts_from_the_last_point_and_keeps_going(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
@@ -384,6 +401,7 @@ static const test_t TESTS[] = {
     T(a_non_finite_setpoint_is_refused),
     T(wheel_position_wrap_is_a_small_step),
     T(track_propagates_the_latest_due_point),
+    T(a_restarted_point_stream_replaces_the_queue),
     T(onboard_starts_from_the_last_point_and_keeps_going),
     T(telemetry_goes_out_at_its_rate),
     T(a_full_usb_buffer_never_gets_a_partial_frame),
