@@ -98,14 +98,18 @@ bool balbot_set_mode(balbot_mode_t mode) {
     set_fault(BALBOT_FAULT_TILT, false);
   }
   if (mode == BALBOT_MODE_ONBOARD) {
-    /* Constant v_r, w_r of the last point received, propagated on board from it; without
-     * any point: stay here. */
-    if (g.have_pushed) {
+    /* Constant v_r, w_r of the last point received, propagated on board from it. A point
+     * older than host_timeout_ms would put the reference far ahead (the robot would race
+     * to it): then start from where the robot is, with that point's v_r, w_r. */
+    const uint64_t now = hal_time_us();
+    const uint64_t stale_us = (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
+    if (g.have_pushed && !(now > g.last_pushed.t_us && now - g.last_pushed.t_us > stale_us)) {
       g.point = g.last_pushed;
     } else {
       memset(&g.point, 0, sizeof g.point);
       memcpy(g.point.q, g.st.pose, sizeof g.st.pose);
-      g.point.t_us = hal_time_us();
+      if (g.have_pushed) memcpy(g.point.q + 3, g.last_pushed.q + 3, 2 * sizeof(float));
+      g.point.t_us = now;
     }
     g.have_point = true;
   } else if (mode == BALBOT_MODE_TRACK && g.st.mode != BALBOT_MODE_TRACK) {

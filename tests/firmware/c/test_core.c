@@ -282,6 +282,21 @@ static void track_propagates_the_latest_due_point(void) {
   CHECK(st->qr[0] > 0.1f, "x_ref %f: last point not propagated", (double)st->qr[0]);
 }
 
+static void onboard_from_a_stale_point_starts_where_the_robot_is(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  const float q[3] = {0.0f, 0.0f, 0.0f}, mu[2] = {0.2f, 0.0f};
+  balbot_push_reference(fake.now_us, q, mu);
+  for (int i = 0; i < 20; ++i) { /* 2 s later (> host_timeout_ms) */
+    run_for(100000);
+    balbot_heartbeat();
+  }
+  CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
+  run_for(100000);
+  CHECK(fabsf(st->qr[0] - st->pose[0] - 0.02f) < 0.005f,
+        "x_ref %f vs x %f: not started from here", (double)st->qr[0], (double)st->pose[0]);
+}
+
 static void a_restarted_point_stream_replaces_the_queue(void) {
   boot();
   arm(BALBOT_MODE_TRACK);
@@ -402,6 +417,7 @@ static const test_t TESTS[] = {
     T(wheel_position_wrap_is_a_small_step),
     T(track_propagates_the_latest_due_point),
     T(a_restarted_point_stream_replaces_the_queue),
+    T(onboard_from_a_stale_point_starts_where_the_robot_is),
     T(onboard_starts_from_the_last_point_and_keeps_going),
     T(telemetry_goes_out_at_its_rate),
     T(a_full_usb_buffer_never_gets_a_partial_frame),
