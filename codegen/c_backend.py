@@ -214,7 +214,9 @@ def _emit_body(f: ca.Function, sig: BlockSignature, real: Real, math: Math,
                 const[i_out[0]] = const[i_in[0]]
             continue
         a = slot[i_in[0]]
-        b = slot[i_in[1]] if len(i_in) > 1 and op not in _UNARY_FN else ""
+        binary = (op in _BINARY_OP or op in _BINARY_FN or op in _COMPARE
+                  or op in (ca.OP_IF_ELSE_ZERO, ca.OP_FMIN, ca.OP_FMAX, ca.OP_CONSTPOW))
+        b = slot[i_in[1]] if binary else ""
         deps = tuple(x for x in (a, b) if x in tmps)
         if op in _BINARY_OP:
             expr = f"{a} {_BINARY_OP[op]} {b}"
