@@ -237,6 +237,19 @@ static void low_battery_is_flagged_with_hysteresis(void) {
   CHECK(!(st->faults & BALBOT_FAULT_LOW_BATTERY), "flag not cleared");
 }
 
+static void teleop_knee_height_moves_both_knees(void) {
+  boot();
+  arm(BALBOT_MODE_TELEOP);
+  run_for(100000);
+  const int32_t k0 = fake.knee_goal[0], k1 = fake.knee_goal[1];
+  balbot_set_setpoint(0.0f, 0.0f, -0.02f); /* 2 cm lower */
+  run_for(100000);
+  CHECK(fake.knee_goal[0] != k0 && fake.knee_goal[1] != k1, "knee goals %d %d unchanged",
+        (int)fake.knee_goal[0], (int)fake.knee_goal[1]);
+  CHECK(fake.knee_goal[0] >= BALBOT_KNEE_GOAL_MIN && fake.knee_goal[0] <= BALBOT_KNEE_GOAL_MAX,
+        "knee goal %d outside the knee range", (int)fake.knee_goal[0]);
+}
+
 static void a_non_finite_setpoint_is_refused(void) {
   boot();
   arm(BALBOT_MODE_TELEOP);
@@ -413,6 +426,7 @@ static const test_t TESTS[] = {
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),
+    T(teleop_knee_height_moves_both_knees),
     T(a_non_finite_setpoint_is_refused),
     T(wheel_position_wrap_is_a_small_step),
     T(track_propagates_the_latest_due_point),
