@@ -38,6 +38,7 @@ _INT_CONSTANTS = {
     "return_delay_time": "DXL_RETURN_DELAY",
     "velocity_limit_units": "WHEEL_GOAL_LIMIT",
     "knee_zero_ticks": "KNEE_ZERO_TICKS",
+    "track_queue_points": "TRACK_QUEUE_POINTS",
 }
 
 

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from codegen.robot import load as load_robot
 from hil import metrics as metrics_mod
 from host import protocol as P
 from host.errors import NoAnswerError
@@ -31,9 +32,9 @@ __all__ = ["RobotClock", "Pacer", "TrackResult", "track", "max_lookahead",
            "ROBOT_QUEUE_POINTS"]
 
 _U32 = 1 << 32
-#: Future points the firmware queues (TRACK_RING in firmware/core/balbot.c); a longer
-#: lookahead would make it drop the oldest queued points, i.e. the ones due next.
-ROBOT_QUEUE_POINTS = 16
+#: Future points the firmware queues (robot.toml track_queue_points); a longer lookahead
+#: would make it drop the oldest queued points, i.e. the ones due next.
+ROBOT_QUEUE_POINTS = int(load_robot()["track_queue_points"])
 
 
 def max_lookahead(rate_hz: float) -> float:
@@ -42,17 +43,19 @@ def max_lookahead(rate_hz: float) -> float:
 
 
 class RobotClock:
-    """Unwraps telemetry ``t_us`` (u32, wraps every 71.6 min) into a monotonic count."""
+    """Unwraps telemetry ``t_ms`` (u32 ms, the time base of ``traj_point.t_ms``; wraps after
+    49.7 days) into a monotonic count. (``t_us`` wraps every 71.6 min, so a host that
+    connects later could not rebuild the robot's ms time from it.)"""
 
     def __init__(self) -> None:
         self._last: int | None = None
         self._wraps = 0
 
-    def update(self, t_us: int) -> int:
-        if self._last is not None and t_us < self._last and self._last - t_us > _U32 // 2:
+    def update(self, t_ms: int) -> int:
+        if self._last is not None and t_ms < self._last and self._last - t_ms > _U32 // 2:
             self._wraps += 1
-        self._last = t_us
-        return self._wraps * _U32 + t_us
+        self._last = t_ms
+        return self._wraps * _U32 + t_ms
 
 
 @dataclass
@@ -120,7 +123,7 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
                          f"{max_lookahead(rate_hz):g} s at {rate_hz:g} points/s")
     clock = RobotClock()
     batch = _batch(robot, timeout)              # drained: pace from the newest frame
-    now_ms = clock.update(batch[-1]["t_us"]) // 1000
+    now_ms = clock.update(batch[-1]["t_ms"])
     if batch[-1]["mode"] == P.Mode.IDLE:
         robot.set_mode("balance", controller=controller)
     # The first point must fall within the first batch: a robot in mode track with no
@@ -141,7 +144,7 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
             # that fell behind catches up at once instead of feeding stale times.
             batch = _batch(robot, timeout)
             for tel in batch:
-                t_ms = clock.update(tel["t_us"]) // 1000
+                t_ms = clock.update(tel["t_ms"])
                 if tel["mode"] == P.Mode.TRACK and t_ms >= pacer.t0_ms:
                     tel = dict(tel, t=(t_ms - pacer.t0_ms) / 1000.0)
                     log.append(tel)

@@ -18,7 +18,7 @@
 #include "link.h"
 
 #define DEG2RAD 0.017453292519943295f
-#define TRACK_RING 16u           /* future reference points kept (the host streams ahead) */
+#define TRACK_RING ((unsigned)BALBOT_TRACK_QUEUE_POINTS) /* future points kept (host streams ahead) */
 #define MOTOR_BACKOFF_MIN 8u     /* steps without a read after a failed group read... */
 #define MOTOR_BACKOFF_MAX 200u   /* ...doubling up to 1 s at 200 Hz */
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */

@@ -230,6 +230,7 @@ static void send_telemetry(const balbot_status_t *st) {
   memset(&m, 0, sizeof m);
   const uint64_t now = st->t_us;
   m.t_us = (uint32_t)now;
+  m.t_ms = (uint32_t)(now / 1000u); /* what traj_point.t_ms refers to, whatever the uptime */
   m.mode = st->mode;
   m.faults = (uint16_t)st->faults;
   m.pitch = st->att[0];

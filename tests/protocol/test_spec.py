@@ -59,7 +59,7 @@ def test_worst_tx_burst_fits_the_opencr_usb_buffer(spec: protocol.Protocol) -> N
     # At most one telemetry frame per control period, whatever telemetry_rate_hz says.
     assert robot.params["telemetry_rate_hz"].max <= robot["control_rate_hz"]
     assert spec.tx_burst_max() <= spec.usb_tx_buffer
-    assert spec.by_name["telemetry"].frame_max == 115
+    assert spec.by_name["telemetry"].frame_max <= 128  # one 2 KB ring holds 16 of them
 
 
 def test_every_tunable_name_fits_param_value(spec: protocol.Protocol) -> None:
