@@ -94,9 +94,5 @@ def test_the_portable_core_compiles_warning_free(compiler: list[str], tmp_path: 
     gen = tmp_path / "gen"
     extra = ["-Wno-missing-field-initializers"] if compiler[0] == "g++" else []
     for src in generate(gen):
-        # The protocol codec's template emits unused static helpers clang warns about
-        # (codegen/templates/proto/balbot_proto.c.j2, not this package's): reported.
-        own = [] if not (compiler[0] == "clang" and src.name == "balbot_proto.c") else [
-            "-Wno-unused-function"]
-        compile_c([*compiler, "-O2", *WARNINGS, *extra, *own, f"-I{gen}", "-c", str(src),
+        compile_c([*compiler, "-O2", *WARNINGS, *extra, f"-I{gen}", "-c", str(src),
                    "-o", str(tmp_path / (src.name + ".o"))])
