@@ -58,7 +58,7 @@ class EmuStats(C.Structure):
         "polls", "plant_steps", "bus_reads", "bus_writes", "bus_timeouts", "host_rx_bytes",
         "host_rx_dropped", "host_rx_overflow", "host_rx_garbled", "host_tx_bytes",
         "host_tx_overflow", "last_goal_write_us", "last_goal_apply_us", "last_rx_us",
-        "records_dropped")]
+        "records_dropped", "rx_to_actuation_us", "rx_to_actuation_count")]
 
 
 def _index(names: list[str], name: str) -> int:

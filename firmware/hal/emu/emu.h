@@ -104,6 +104,10 @@ typedef struct {
   uint64_t last_goal_apply_us;  /* clock when the plant started using the last goals */
   uint64_t last_rx_us;          /* clock when the last host byte arrived */
   uint64_t records_dropped;
+  /* host byte -> plant: from the arrival of the first host byte since the previous goal
+   * write to the plant using the goals written after it (the command latency a setpoint
+   * sees: wait for the next control step + actuation latency) */
+  uint64_t rx_to_actuation_us, rx_to_actuation_count;
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 

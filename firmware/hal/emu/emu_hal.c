@@ -77,6 +77,9 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   }
   /* the plant sees the goals actuation_latency after the sample they came from, and never
    * before the write has crossed the bus */
+  p.after_rx = w->rx_mark;
+  p.rx_us = w->rx_mark_us;
+  w->rx_mark = false;
   const uint64_t due = w->ctl_sample_us + w->cfg.actuation_latency_us;
   p.t_apply = due > w->now_us ? due : w->now_us;
   w->stats.last_goal_write_us = w->now_us;

@@ -41,6 +41,8 @@ typedef struct {
   uint64_t t_apply;
   int32_t wheel[2], knee[2];
   uint8_t reached; /* bit per role: the servo was on the bus when the write went out */
+  bool after_rx;   /* the first write after host bytes arrived (rx_us): latency probe */
+  uint64_t rx_us;
 } emu_pending_t;
 
 typedef struct {
@@ -73,6 +75,8 @@ typedef struct {
   double battery_v;
   double link_drop_p, link_garble_p;
   bool link_silent;
+  bool rx_mark;        /* host bytes arrived since the last goal write, first at rx_mark_us */
+  uint64_t rx_mark_us;
   uint8_t rx_buf[2048], tx_buf[2048], wire_buf[1 << 16];
   emu_fifo_t rx, tx, wire; /* host->board CDC buffer, board CDC buffer, bytes on the host side */
   emu_record_t rec[EMU_REC_CAP];

@@ -165,6 +165,10 @@ static void plant_step(void) {
         emu_ct_set_s32(&w->servo[2 + i], CT_GOAL_POSITION, p->knee[i]);
     }
     w->stats.last_goal_apply_us = w->t_x;
+    if (p->after_rx) {
+      w->stats.rx_to_actuation_us = w->t_x - p->rx_us;
+      w->stats.rx_to_actuation_count++;
+    }
     w->pend_head = (w->pend_head + 1) % EMU_PEND_CAP;
     w->pend_len--;
   }
@@ -370,7 +374,13 @@ size_t emu_host_rx(const uint8_t *buf, size_t len) {
       w->stats.host_rx_overflow++; /* the CDC receive buffer is full: the byte is lost */
     }
   }
-  if (len) w->stats.last_rx_us = w->now_us;
+  if (accepted) {
+    w->stats.last_rx_us = w->now_us;
+    if (!w->rx_mark) {
+      w->rx_mark = true;
+      w->rx_mark_us = w->now_us;
+    }
+  }
   return accepted;
 }
 

@@ -1,0 +1,102 @@
+"""`balbot emulate` as a user meets it: the banner, the Dynamixel bridge port driven by the
+real dynamixel-sdk, and a clean exit on Ctrl-C / SIGTERM."""
+
+from __future__ import annotations
+
+import os
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+
+from codegen.robot import load
+from hil.truth import EmulatorProcess
+from tests.hil.harness import Session
+
+pytestmark = pytest.mark.hil
+ROBOT = load()
+IDS = [int(ROBOT[k]) for k in ("wheel_id_left", "wheel_id_right", "knee_id_left",
+                               "knee_id_right")]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_emulate_prints_its_ports_first_and_cleans_up_on_a_signal(emu_lib: Path, sig) -> None:
+    p = subprocess.Popen([sys.executable, "-m", "host.cli", "emulate", "--speed", "1",
+                          "--lib", str(emu_lib)], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stdout is not None
+    lines = [p.stdout.readline().rstrip("\n") for _ in range(3)]
+    assert lines[0].startswith("port: /dev/pts/")
+    assert lines[1].startswith("dxl-port: /dev/pts/")
+    assert lines[2].startswith("truth: ")
+    port, dxl, sock = (line.split(": ", 1)[1] for line in lines)
+    assert stat.S_ISCHR(os.stat(port).st_mode) and stat.S_ISCHR(os.stat(dxl).st_mode)
+    assert stat.S_ISSOCK(os.stat(sock).st_mode)
+    time.sleep(0.2)
+    p.send_signal(sig)
+    out, err = p.communicate(timeout=10)
+    assert p.returncode == 0, err
+    assert not os.path.exists(sock) and not os.path.exists(os.path.dirname(sock))
+    assert not os.path.exists(port) and not os.path.exists(dxl)
+
+
+def _dxl(path: str) -> tuple[PortHandler, PacketHandler]:
+    port = PortHandler(path)
+    assert port.openPort()
+    assert port.setBaudRate(int(ROBOT["dxl_baud"]))     # closes and reopens the pty
+    return port, PacketHandler(2.0)
+
+
+def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path) -> None:
+    with EmulatorProcess(speed="max", seed=1, lib=emu_lib) as emu:
+        port, pk = _dxl(emu.dxl_port)
+        try:
+            for dxl_id in IDS:
+                model, res, err = pk.ping(port, dxl_id)
+                assert (model, res, err) == (1020, COMM_SUCCESS, 0)
+            mode, res, _ = pk.read1ByteTxRx(port, IDS[0], 11)
+            assert res == COMM_SUCCESS and mode == 1            # wheels: velocity mode
+            mode, res, _ = pk.read1ByteTxRx(port, IDS[2], 11)
+            assert res == COMM_SUCCESS and mode == 3            # knees: position mode
+            knee, res, _ = pk.read4ByteTxRx(port, IDS[2], 132)
+            assert res == COMM_SUCCESS and knee == int(ROBOT["knee_zero_ticks"])
+            # the bridge writes the servo the firmware drives: LED on, seen in the world
+            assert pk.write1ByteTxRx(port, IDS[1], 65, 1)[0] == COMM_SUCCESS
+            led, res, _ = pk.read1ByteTxRx(port, IDS[1], 65)
+            assert (led, res) == (1, COMM_SUCCESS)
+            # pull a servo's cable: it answers nothing any more
+            assert emu.truth is not None
+            emu.truth.fault(f"servo-missing:id={IDS[3]}")
+            time.sleep(0.05)
+            _, res, _ = pk.ping(port, IDS[3])
+            assert res != COMM_SUCCESS
+        finally:
+            port.closePort()
+
+
+def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
+        emu_lib: Path) -> None:
+    s = Session(emu_lib, seed=1)
+    try:
+        robot = s.connect()
+        s.run(0.3)
+        before = s.telemetry[-1]["loop_time_us"]
+        port, pk = _dxl(s.emu.dxl_port)
+        try:
+            for dxl_id in IDS:          # EEPROM: torque is off in idle, so it is writable
+                assert pk.write1ByteTxRx(port, dxl_id, 9, 250)[0] == COMM_SUCCESS
+        finally:
+            port.closePort()
+        s.telemetry.clear()
+        s.run(0.3)
+        after = s.telemetry[-1]["loop_time_us"]
+        # 4 servos x 250 x 2 us of Return Delay Time in every group read
+        assert after - before == pytest.approx(2000, abs=50)
+        assert robot.info is not None
+    finally:
+        s.close()
