@@ -176,6 +176,13 @@ def _compiler(kind: str) -> str:
     cc = os.environ.get("CC")
     if kind == "fuzz":
         cc = shutil.which("clang") or shutil.which("clang-14")
+        if not cc:
+            raise BuildError("the fuzz target needs clang (apt-get install clang)")
+        rt = subprocess.run([cc, "-print-file-name=libclang_rt.fuzzer-x86_64.a"],
+                            capture_output=True, text=True).stdout.strip()
+        if not Path(rt).is_file():
+            raise BuildError("clang has no libFuzzer runtime (libclang_rt.fuzzer): "
+                             "apt-get install libclang-rt-14-dev")
     cc = cc or shutil.which("cc") or shutil.which("gcc")
     if not cc:
         raise BuildError("no C compiler found (set CC)")
@@ -189,24 +196,29 @@ def _run(cmd: list[str]) -> None:
 
 
 def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind: str = "lib",
-                   sanitize: bool = False, core: FirmwareSources | None = None,
+                   sanitize: bool = False, plant_robot: Robot | None = None,
+                   core: FirmwareSources | None = None,
                    core_provider: Callable[[Robot, Path], FirmwareSources] | None = None,
                    jobs: int = 2) -> EmuBuild:
-    """Generate and compile one variant (``kind``: lib, selftest, fuzz)."""
+    """Generate and compile one variant (``kind``: lib, selftest, fuzz). The firmware is
+    generated from ``robot``, the simulated robot from ``plant_robot`` (default the same:
+    give it overrides for a plant the controllers were not designed for)."""
     if kind not in DRIVERS:
         raise BuildError(f"kind must be one of {sorted(DRIVERS)}, got {kind!r}")
     robot = robot or load()
-    tag = f"{kind}{'-san' if sanitize else ''}"
     out = Path(out) if out else BUILD_DIR
+    plant_robot = plant_robot or robot
     gen = out / f"gen-{robot.digest()}"
-    plant_src, nx = render_plant(robot, gen / "plant")
+    plant_dir = gen / ("plant" if plant_robot.digest() == robot.digest()
+                       else f"plant-{plant_robot.digest()}")
+    plant_src, nx = render_plant(plant_robot, plant_dir)
     if core is None:
         core = (core_provider or firmware_sources)(robot, gen / "firmware")
     emu_src = [EMU_DIR / "emu_world.c", EMU_DIR / "emu_hal.c"]
     if DRIVERS[kind]:
         emu_src.append(EMU_DIR / DRIVERS[kind])
     sources = [*core.sources, *emu_src, *plant_src]
-    include_dirs = [*core.include_dirs, CORE_DIR, EMU_DIR, gen / "plant"]
+    include_dirs = [*core.include_dirs, CORE_DIR, EMU_DIR, plant_dir]
 
     cc = _compiler(kind)
     flags = [*WARN, "-I" + str(EMU_DIR)] + [f"-I{d}" for d in include_dirs]
@@ -225,6 +237,9 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     headers = {h for d in include_dirs for h in Path(d).glob("*.h")}
     inputs = {str(p): _sha256(p) for p in sorted({*sources, *headers})}
     key = hashlib.sha256(json.dumps([cc, flags, inputs], sort_keys=True).encode()).hexdigest()
+    tag = f"{kind}{'-san' if sanitize else ''}"
+    if plant_dir.name != "plant":
+        tag += "-" + plant_dir.name
     name = {"lib": "libbalbot_emu.so", "selftest": "emu_selftest", "fuzz": "fuzz_link"}[kind]
     target = out / tag / name
     manifest = out / tag / "manifest.json"

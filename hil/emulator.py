@@ -410,9 +410,10 @@ class Emulator:
 
 
 def run_emulator(robot: Robot, opts: EmulatorOptions, *, lib: Path | None = None,
-                 out: Iterable[Any] = ()) -> int:
+                 plant_robot: Robot | None = None, out: Iterable[Any] = ()) -> int:
     """Build, open, print the banner (port first, flushed), serve until SIGINT/SIGTERM."""
-    world = World.create(robot, lib=lib, seed=opts.seed, poll_us=opts.poll_us,
+    world = World.create(robot, lib=lib, plant_robot=plant_robot, seed=opts.seed,
+                         poll_us=opts.poll_us,
                          bus_timeout_us=opts.bus_timeout_us,
                          record_every_us=opts.record_every_us)
     emu = Emulator(world, robot, opts)

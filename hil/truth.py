@@ -148,6 +148,16 @@ class TruthClient:
         return last
 
 
+def _die_with_parent() -> None:
+    """In the child: SIGTERM when the parent dies (a killed test run leaves no emulator
+    spinning at full speed). Linux prctl(PR_SET_PDEATHSIG); elsewhere nothing."""
+    try:
+        import ctypes
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
 class EmulatorProcess:
     """``balbot emulate`` in its own process; ``port``, ``dxl_port`` and ``truth`` once up."""
 
@@ -170,7 +180,8 @@ class EmulatorProcess:
 
     def start(self) -> EmulatorProcess:
         self.proc = subprocess.Popen(self.cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                     cwd=Path(__file__).resolve().parents[1])
+                                     cwd=Path(__file__).resolve().parents[1],
+                                     preexec_fn=_die_with_parent)
         assert self.proc.stdout is not None
         deadline = time.monotonic() + self.start_timeout
         fd = self.proc.stdout.fileno()

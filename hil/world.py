@@ -190,9 +190,11 @@ class World:
     """The C world. Use :meth:`create` (build + load + init)."""
 
     def __init__(self, lib_path: Path | str, robot: Robot, *, seed: int = 0,
+                 plant_robot: Robot | None = None,
                  x0: np.ndarray | None = None, poll_us: int = 50, bus_timeout_us: int = 1000,
                  record_every_us: int = 1000, battery_v: float = 12.0) -> None:
         self.robot = robot
+        self.plant_robot = pr = plant_robot or robot
         self.lib = lib = C.CDLL(str(lib_path))
         lib.emu_nx.restype = C.c_int
         lib.emu_init.argtypes = [C.POINTER(EmuConfig), C.POINTER(C.c_double)]
@@ -220,17 +222,17 @@ class World:
         from hil.build import GROUND_PITCH_RAD
         from hil.plant_model import STATE, initial_state
         self.nx = int(lib.emu_nx())
-        x = np.asarray(initial_state(robot) if x0 is None else x0, dtype=float)
+        x = np.asarray(initial_state(pr) if x0 is None else x0, dtype=float)
         if x.shape != (self.nx,):
             raise ValueError(f"x0 has shape {x.shape}, the plant has nx={self.nx}")
-        plant_dt = 1_000_000 / robot["plant_rate_hz"]
+        plant_dt = 1_000_000 / pr["plant_rate_hz"]
         if plant_dt != int(plant_dt) or record_every_us % int(plant_dt):
             raise ValueError("plant_rate_hz must divide 1 MHz and record_every_us the plant dt")
         ids = [int(robot[n]) for n in ("wheel_id_left", "wheel_id_right", "knee_id_left",
                                        "knee_id_right")]
         self.config = EmuConfig(
             seed=seed, plant_dt_us=int(plant_dt), poll_us=poll_us,
-            actuation_latency_us=int(round(robot["actuation_latency"] * 1e6)),
+            actuation_latency_us=int(round(pr["actuation_latency"] * 1e6)),
             dxl_baud=int(robot["dxl_baud"]), bus_timeout_us=bus_timeout_us,
             dxl_id=(C.c_uint8 * 4)(*ids), return_delay=int(robot["return_delay_time"]),
             velocity_limit=int(robot["velocity_limit_units"]), battery_v=battery_v,
@@ -260,7 +262,7 @@ class World:
         from hil.build import build_emulator
 
         robot = robot or load()
-        path = Path(lib or build_emulator(robot).path)
+        path = Path(lib or build_emulator(robot, plant_robot=kw.get("plant_robot")).path)
         if private:
             import shutil
             import tempfile
@@ -284,7 +286,8 @@ class World:
     def place(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, pitch: float = 0.0) -> None:
         """Pick the robot up and put it down at rest (upright unless ``pitch``)."""
         from hil.plant_model import initial_state
-        xs = (C.c_double * self.nx)(*initial_state(self.robot, x=x, y=y, yaw=yaw, pitch=pitch))
+        xs = (C.c_double * self.nx)(*initial_state(self.plant_robot, x=x, y=y, yaw=yaw,
+                                                    pitch=pitch))
         self.lib.emu_set_state(xs)
 
     # host link ----------------------------------------------------------------------------

@@ -29,7 +29,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         " link-drop:p=0.01  link-garble:p=0.01  host-silence:at=4,until=6 "
                         "(times in robot seconds; repeatable)")
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
-                   help="change a robot.toml value for the simulated robot and firmware")
+                   help="change a robot.toml value of the simulated robot only (the firmware "
+                        "keeps the nominal description, as on a real robot that differs)")
     p.add_argument("--paused", action="store_true",
                    help="start paused (resume / step through the truth socket)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -45,10 +46,12 @@ def run(args: argparse.Namespace) -> int:
     from hil.world import FaultError, parse_fault
 
     try:
-        robot = load(overrides=parse_overrides(args.plant_param))
+        robot = load()
+        plant = robot.with_overrides(parse_overrides(args.plant_param))
         opts = EmulatorOptions(speed=parse_speed(args.speed), seed=args.seed,
                                faults=[parse_fault(f, robot) for f in args.fault],
                                paused=args.paused, duration_s=args.duration)
-        return run_emulator(robot, opts, lib=args.lib)
+        return run_emulator(robot, opts, lib=args.lib,
+                            plant_robot=plant if args.plant_param else None)
     except (ValueError, FaultError, RobotDescriptionError, BuildError) as exc:
         raise BalbotError(str(exc)) from None

@@ -1,0 +1,54 @@
+"""Faults the emulator injects that the firmware must ride through: a noisy or biased IMU,
+a lossy or garbling host link, a plant that differs from the description."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from host import protocol as P
+from tests.hil.harness import Session
+
+pytestmark = pytest.mark.hil
+
+
+def test_teleop_rides_through_a_lossy_garbling_host_link(session) -> None:
+    s: Session = session(seed=9)
+    robot = s.connect()
+    s.call(robot.set_mode, "teleop")
+    s.truth.fault("link-drop:p=0.03")
+    s.truth.fault("link-garble:p=0.03")
+    s.run(3.0, each=lambda t: robot.send_setpoint(0.2, 0.0), period_s=0.02)
+    st = s.truth.stats()
+    assert st["host_rx_dropped"] > 10 and st["host_rx_garbled"] > 10
+    tel = s.drain()
+    last = tel[-1]
+    assert last["crc_errors"] + last["rx_dropped"] > 5          # counted, ignored
+    assert last["mode"] == P.Mode.TELEOP                         # enough setpoints got through
+    rec = s.records()[-1]
+    assert rec["x"] > 0.4 and abs(rec["pitch"]) < math.radians(5)
+
+
+def test_a_biased_noisy_imu_leans_the_robot_but_it_balances(session) -> None:
+    s: Session = session(seed=10, faults=["imu-bias:axis=pitch,value=1.5", "imu-noise:scale=4"])
+    robot = s.connect()
+    s.call(robot.set_mode, "balance")
+    s.run(6.0)
+    recs = [r for r in s.records() if r["t_us"] > s.t_us - 2_000_000]
+    mean_pitch = sum(r["pitch"] for r in recs) / len(recs)
+    mean_imu = sum(r["imu"][1] for r in recs) / len(recs)
+    # the IMU reads 1.5 deg more than the truth; standing still needs the CoM over the
+    # axle, so the speed integral settles it truly upright with the IMU saying 1.5 deg
+    assert mean_imu - math.degrees(mean_pitch) == pytest.approx(1.5, abs=0.05)
+    assert mean_pitch == pytest.approx(0.0, abs=math.radians(0.3))
+    assert max(abs(r["v"]) for r in recs) < 0.1
+    assert not s.drain()[-1]["faults"] & P.Fault.TILT
+
+
+def test_a_heavier_plant_than_the_firmware_was_built_for_still_balances(session) -> None:
+    s: Session = session(seed=11, extra=["--plant-param", "body_mass=3.2"])
+    robot = s.connect()
+    s.call(robot.set_mode, "balance")
+    s.run(3.0)
+    assert abs(s.records()[-1]["pitch"]) < math.radians(2)
