@@ -147,7 +147,8 @@ class ClockedRobot(FakeRobot):
             falling = (self.fall_at is not None and self.track_since is not None
                        and now - self.track_since >= 1000 * self.fall_at)
             self.send(P.TelemetryMsg(
-                t_us=self.t_us % 2**32, t_ms=(self.t_us // 1000) % 2**32, mode=self.mode, faults=P.Fault.TILT if falling else 0,
+                t_us=self.t_us % 2**32, t_ms=(self.t_us // 1000) % 2**32, mode=self.mode,
+                faults=P.Fault.TILT if falling else 0,
                 pitch=0.9 if falling else self.pitch, roll=0.01, x=xr, y=yr + self.y_offset,
                 theta=thr, x_ref=xr, y_ref=yr, theta_ref=thr, v=0.25, battery_mv=12000))
 
