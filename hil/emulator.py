@@ -41,6 +41,7 @@ from hil.world import Fault, FaultError, World, parse_fault, record_dict
 __all__ = ["Emulator", "EmulatorOptions", "parse_speed"]
 
 _STALE_TX_BYTES = 8192   # unread bytes in the host pty beyond which nobody is listening
+_CLIENT_BACKLOG = 16 << 20   # a subscriber this far behind is unsubscribed (memory bound)
 
 
 def parse_speed(text: str) -> float:
@@ -352,6 +353,9 @@ class Emulator:
                     c.next_us = r.t_us - r.t_us % c.every_us + c.every_us
                     self._send(c, {"event": "record", **record_dict(r)})
         for c in subs:
+            if len(c.out) > _CLIENT_BACKLOG:
+                c.every_us = 0
+                self._send(c, {"event": "unsubscribed", "reason": "client not reading"})
             if c.out:
                 self._write_client(c)
 
@@ -365,9 +369,9 @@ class Emulator:
         try:
             if cmd == "truth":
                 return {"ok": True, **record_dict(w.snapshot())}
-            if cmd == "subscribe":
+            if cmd == "subscribe":      # every_us 0: unsubscribe
                 every = int(req.get("every_us", self.opts.record_every_us))
-                c.every_us = max(self.opts.record_every_us, every)
+                c.every_us = every and max(self.opts.record_every_us, every)
                 c.next_us = w.t_us
                 return {"ok": True, "every_us": c.every_us}
             if cmd == "fault":

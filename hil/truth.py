@@ -116,6 +116,9 @@ class TruthClient:
                 continue
             yield msg
             if until_us is not None and msg["t_us"] >= until_us:
+                self.request("subscribe", every_us=0)
+                self.kept.extend(m for m in self._events if m.get("event") == "record")
+                self._events = deque(m for m in self._events if m.get("event") != "record")
                 return
 
     def pause(self) -> int:
