@@ -224,11 +224,7 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     flags = [*WARN, "-I" + str(EMU_DIR)] + [f"-I{d}" for d in include_dirs]
     if kind == "fuzz":
         flags += ["-O1", "-g", "-fsanitize=fuzzer,address,undefined",
-                  "-fno-sanitize-recover=undefined",
-                  # clang (unlike gcc) flags unused `static inline` helpers in a .c file; the
-                  # generated codec (templates/proto/balbot_proto.c.j2) has some. Drop this
-                  # once the template emits only the helpers it uses.
-                  "-Wno-unused-function"]
+                  "-fno-sanitize-recover=undefined"]
     else:
         flags += ["-O2"] + (SANITIZE if sanitize else [])
     if kind == "lib":

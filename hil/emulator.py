@@ -404,7 +404,8 @@ class Emulator:
             if cmd == "stats":
                 return {"ok": True, "t_us": w.t_us, **w.stats(),
                         "host_tx_dropped": self.host_tx_dropped,
-                        "dxl_packets": self.bus.stats.packets}
+                        **{f"dxl_{k}": v for k, v in vars(self.bus.stats).items()},
+                        "dxl_line_baud": self.bus.line_baud()}
             if cmd == "quit":
                 self.running = False
                 return {"ok": True}

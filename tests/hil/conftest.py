@@ -37,10 +37,11 @@ def session(emu_lib: Path) -> Iterator[Callable[..., Session]]:
         s.close()
 
 
-@pytest.fixture(autouse=True)
-def _fast_dxl_timeout(monkeypatch: pytest.MonkeyPatch) -> None:
-    """dynamixel-sdk's packet timeout is derived from this module global (16 ms for a USB
-    serial adapter); a pty answers in microseconds."""
+@pytest.fixture
+def dxl_latency(monkeypatch: pytest.MonkeyPatch) -> None:
+    """dynamixel-sdk's packet timeout (wall clock) is 2 x this module global + 2 ms; 16 ms
+    suits a USB adapter's latency timer. The emulator answers within a loop turn; 8 keeps
+    a missing-servo test short and still leaves a loaded 2-core CI room."""
     import dynamixel_sdk.port_handler as ph
 
-    monkeypatch.setattr(ph, "LATENCY_TIMER", 2)
+    monkeypatch.setattr(ph, "LATENCY_TIMER", 8)

@@ -52,7 +52,8 @@ def _dxl(path: str) -> tuple[PortHandler, PacketHandler]:
     return port, PacketHandler(2.0)
 
 
-def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path) -> None:
+def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path,
+                                                                  dxl_latency: None) -> None:
     with EmulatorProcess(speed="max", seed=1, lib=emu_lib) as emu:
         port, pk = _dxl(emu.dxl_port)
         try:
@@ -80,7 +81,7 @@ def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path
 
 
 def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
-        emu_lib: Path) -> None:
+        emu_lib: Path, dxl_latency: None) -> None:
     s = Session(emu_lib, seed=1)
     try:
         robot = s.connect()
@@ -95,8 +96,12 @@ def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
         s.telemetry.clear()
         s.run(0.3)
         after = s.telemetry[-1]["loop_time_us"]
-        # 4 servos x 250 x 2 us of Return Delay Time in every group read
-        assert after - before == pytest.approx(2000, abs=50)
+        # idle: one Sync Read per period, 8 bytes from 4 servos at 1 Mbit/s, 10 bits a byte:
+        # instruction 10 + 4 + 4 bytes, then per servo a status of 10 + 1 + 8 bytes
+        byte_us = 10e6 / ROBOT["dxl_baud"]
+        assert before == pytest.approx((18 + 4 * 19) * byte_us, abs=1)
+        # plus 4 servos x 250 x 2 us of Return Delay Time
+        assert after - before == pytest.approx(4 * 250 * 2, abs=1)
         assert robot.info is not None
     finally:
         s.close()
