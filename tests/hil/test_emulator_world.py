@@ -1,0 +1,54 @@
+"""The emulated OpenCR's timing model, in-process (hil.world over the C library): bus
+transfer times, actuation latency, a silent servo's timeout."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from codegen.robot import load
+from hil.world import World, parse_fault
+from host import protocol as P
+
+pytestmark = pytest.mark.hil
+ROBOT = load()
+T_US = int(1e6 / ROBOT["control_rate_hz"])
+BYTE_US = 10e6 / ROBOT["dxl_baud"]          # 8N1
+READ_US = (18 + 4 * 19) * BYTE_US           # Sync Read of 8 bytes from 4 servos
+WRITE_US = 2 * (14 + 2 * 5) * BYTE_US       # two Sync Writes of 4 bytes to 2 servos
+
+
+def _balancing(lib: Path) -> World:
+    w = World.create(ROBOT, lib=lib, private=True, seed=1)
+    w.run_until(10_000)
+    w.host_rx(P.encode(P.ModeMsg(mode=P.Mode.BALANCE, controller=0), 1))
+    return w
+
+
+def test_goals_reach_the_plant_actuation_latency_after_the_sample(emu_lib: Path) -> None:
+    w = _balancing(emu_lib)
+    t_step = 200 * T_US                     # a control step starts here (steps are on the grid)
+    w.run_until(t_step + 2_000)
+    st = w.stats()
+    # the step read the servos (sample at t_step), then wrote over the bus
+    assert st["last_goal_write_us"] == t_step + round(READ_US + WRITE_US)
+    # the goals in use now were written one period earlier and applied exactly latency after
+    # their sample: the plant step starting at t_step
+    latency = round(ROBOT["actuation_latency"] * 1e6)
+    assert st["last_goal_apply_us"] == t_step - T_US + latency
+    w.run_until(t_step + latency + 1)
+    assert w.stats()["last_goal_apply_us"] == t_step + latency
+
+
+def test_a_silent_servo_costs_the_bus_timeout_in_each_group_read(emu_lib: Path) -> None:
+    w = World.create(ROBOT, lib=emu_lib, private=True, seed=1, bus_timeout_us=1000)
+    w.fault(parse_fault("servo-missing:id=4,at=0.5", ROBOT))
+    w.run_until(1_000_000)
+    tel = [f.msg for f in P.Decoder().feed(w.host_tx()) if f.msg.NAME == "telemetry"]
+    before = [t for t in tel if t.t_us < 500_000][-1]
+    after = [t for t in tel if t.t_us > 510_000 and t.faults & P.Fault.MOTOR_MISSING]
+    assert before.loop_time_us == round(READ_US)
+    # the firmware backs off: most periods skip the read; those that read wait the timeout
+    assert max(t.loop_time_us for t in after) == round(READ_US - 19 * BYTE_US + 1000)
+    assert w.stats()["bus_timeouts"] >= 1
