@@ -69,7 +69,8 @@ typedef enum {
   EMU_F_SERVO_MISSING = 4,/* a: role 0..3; b: 1 missing, 0 back */
   EMU_F_SERVO_STALL = 5, /* a: role 0..3: overload shutdown (hardware error, torque off) */
   EMU_F_IMU_NOISE = 6,   /* a: noise sigma multiplier (1 = nominal) */
-  EMU_F_IMU_BIAS = 7,    /* a: axis 0 roll deg, 1 pitch deg, 2..4 gyro x,y,z deg/s; b: bias */
+  EMU_F_IMU_BIAS = 7,    /* a: axis 0 roll, 1 pitch, 2..4 gyro x,y,z; b: bias, in what the
+                          * IMU reports (deg; gyro raw LSB) */
   EMU_F_IMU_FAIL = 8,    /* a: 1 the IMU reports not ready, 0 ready */
   EMU_F_LINK_DROP = 9,   /* a: probability a host byte is lost */
   EMU_F_LINK_GARBLE = 10,/* a: probability a host byte gets one bit flipped */

@@ -247,11 +247,9 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_IMU_NOISE:
     w->imu_noise_scale = e->a;
     break;
-  case EMU_F_IMU_BIAS: {
-    static const double per_unit[5] = {1.0, 1.0, 16.4, 16.4, 16.4}; /* deg, deg, deg/s->LSB */
-    if (role >= 0 && role < 5) w->imu_bias[role] = e->b * per_unit[role];
+  case EMU_F_IMU_BIAS:
+    if (role >= 0 && role < 5) w->imu_bias[role] = e->b; /* in the IMU's output units */
     break;
-  }
   case EMU_F_IMU_FAIL:
     w->imu_fail = e->a != 0.0;
     break;
