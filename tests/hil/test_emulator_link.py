@@ -105,3 +105,12 @@ def test_host_disconnect_and_reconnect(session) -> None:
     assert s.telemetry and s.telemetry[-1]["t_us"] > 1_400_000
     assert abs(s.records()[-1]["pitch"]) < 0.05
     assert os.path.exists(s.emu.port)
+
+
+def test_a_host_built_from_another_spec_is_refused_at_the_handshake(session, monkeypatch):
+    from host.errors import SpecMismatchError
+
+    s: Session = session()
+    monkeypatch.setattr(P, "SPEC_HASH", P.SPEC_HASH ^ 0x5A5A5A5A)
+    with pytest.raises(SpecMismatchError, match="spec"):
+        s.connect()
