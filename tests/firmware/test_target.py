@@ -83,17 +83,13 @@ def test_the_core_also_compiles_as_cxx11_for_the_target(arm_toolchain: None,
                    str(tmp_path / (src.name + ".o"))])
 
 
-def _hal_source(sketch_build: SketchBuild) -> Path:
-    return sketch_build.sketch / "src" / "hal_opencr.cpp"
-
-
 def test_the_min_max_guard_around_dynamixelsdk_is_what_makes_it_compile(
         sketch_build: SketchBuild, tmp_path: Path) -> None:
-    src = _hal_source(sketch_build)
+    src = sketch_build.sketch / "src" / "hal_opencr.cpp"
     unguarded = tmp_path / "hal_unguarded.cpp"
-    unguarded.write_text("\n".join(line for line in src.read_text().splitlines()
-                                   if "push_macro" not in line and "pop_macro" not in line
-                                   and not line.startswith("#undef m")))
+    unguarded.write_text(src.read_text().replace('#include "dynamixel_sdk_guarded.h"',
+                                                 "#include <DynamixelSDK.h>"))
+    assert unguarded.read_text() != src.read_text()
     r = subprocess.run([ARM_CXX, "-std=gnu++11", *ARM_FLAGS, f"-I{OPENCR_API}",
                         f"-I{src.parent}", "-c", str(unguarded), "-o", str(tmp_path / "u.o")],
                        capture_output=True, text=True)

@@ -11,15 +11,7 @@
 #include <Arduino.h>
 #include <IMU.h>
 
-/* Arduino.h defines min/max as macros; with gcc >= 12 the C++ headers DynamixelSDK pulls
- * in (<algorithm>, <vector>) fail on them. */
-#pragma push_macro("min")
-#pragma push_macro("max")
-#undef min
-#undef max
-#include <DynamixelSDK.h>
-#pragma pop_macro("max")
-#pragma pop_macro("min")
+#include "dynamixel_sdk_guarded.h"
 
 #include <string.h>
 

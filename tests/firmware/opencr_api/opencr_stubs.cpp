@@ -3,13 +3,7 @@
  * They do nothing: the image is measured, never run. */
 #include <Arduino.h>
 #include <IMU.h>
-#pragma push_macro("min")
-#pragma push_macro("max")
-#undef min
-#undef max
-#include <DynamixelSDK.h>
-#pragma pop_macro("max")
-#pragma pop_macro("min")
+#include "dynamixel_sdk_guarded.h"
 
 extern "C" {
 uint32_t millis(void) { return 0; }
