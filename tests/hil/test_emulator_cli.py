@@ -9,7 +9,9 @@ import stat
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
@@ -45,11 +47,32 @@ def test_emulate_prints_its_ports_first_and_cleans_up_on_a_signal(emu_lib: Path,
     assert not os.path.exists(port) and not os.path.exists(dxl)
 
 
-def _dxl(path: str) -> tuple[PortHandler, PacketHandler]:
+class _Sdk:
+    """PacketHandler calls, retried on a timeout: the SDK's packet timeout is wall clock,
+    and a loaded machine may deschedule the emulator past it. A retry that succeeds still
+    proves the servo answered; a missing servo stays silent through every retry."""
+
+    def __init__(self, port: PortHandler) -> None:
+        self.port, self.pk = port, PacketHandler(2.0)
+
+    def __getattr__(self, name: str) -> Callable[..., Any]:
+        fn = getattr(self.pk, name)
+
+        def call(*args: Any) -> Any:
+            for _ in range(3):
+                out = fn(self.port, *args)
+                res = out[1] if isinstance(out, tuple) and len(out) == 3 else out[0]
+                if res == COMM_SUCCESS:
+                    break
+            return out
+        return call
+
+
+def _dxl(path: str) -> tuple[PortHandler, _Sdk]:
     port = PortHandler(path)
     assert port.openPort()
     assert port.setBaudRate(int(ROBOT["dxl_baud"]))     # closes and reopens the pty
-    return port, PacketHandler(2.0)
+    return port, _Sdk(port)
 
 
 def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path,
@@ -58,23 +81,23 @@ def test_the_dynamixel_bridge_answers_the_sdk_from_the_same_servos(emu_lib: Path
         port, pk = _dxl(emu.dxl_port)
         try:
             for dxl_id in IDS:
-                model, res, err = pk.ping(port, dxl_id)
+                model, res, err = pk.ping(dxl_id)
                 assert (model, res, err) == (1020, COMM_SUCCESS, 0)
-            mode, res, _ = pk.read1ByteTxRx(port, IDS[0], 11)
+            mode, res, _ = pk.read1ByteTxRx(IDS[0], 11)
             assert res == COMM_SUCCESS and mode == 1            # wheels: velocity mode
-            mode, res, _ = pk.read1ByteTxRx(port, IDS[2], 11)
+            mode, res, _ = pk.read1ByteTxRx(IDS[2], 11)
             assert res == COMM_SUCCESS and mode == 3            # knees: position mode
-            knee, res, _ = pk.read4ByteTxRx(port, IDS[2], 132)
+            knee, res, _ = pk.read4ByteTxRx(IDS[2], 132)
             assert res == COMM_SUCCESS and knee == int(ROBOT["knee_zero_ticks"])
             # the bridge writes the servo the firmware drives: LED on, seen in the world
-            assert pk.write1ByteTxRx(port, IDS[1], 65, 1)[0] == COMM_SUCCESS
-            led, res, _ = pk.read1ByteTxRx(port, IDS[1], 65)
+            assert pk.write1ByteTxRx(IDS[1], 65, 1)[0] == COMM_SUCCESS
+            led, res, _ = pk.read1ByteTxRx(IDS[1], 65)
             assert (led, res) == (1, COMM_SUCCESS)
             # pull a servo's cable: it answers nothing any more
             assert emu.truth is not None
             emu.truth.fault(f"servo-missing:id={IDS[3]}")
             time.sleep(0.05)
-            _, res, _ = pk.ping(port, IDS[3])
+            _, res, _ = pk.ping(IDS[3])
             assert res != COMM_SUCCESS
         finally:
             port.closePort()
@@ -90,7 +113,7 @@ def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
         port, pk = _dxl(s.emu.dxl_port)
         try:
             for dxl_id in IDS:          # EEPROM: torque is off in idle, so it is writable
-                assert pk.write1ByteTxRx(port, dxl_id, 9, 250)[0] == COMM_SUCCESS
+                assert pk.write1ByteTxRx(dxl_id, 9, 250)[0] == COMM_SUCCESS
         finally:
             port.closePort()
         s.telemetry.clear()
