@@ -253,10 +253,14 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     objdir = out / tag / "obj"
     objdir.mkdir(parents=True, exist_ok=True)
     objs = _compile_all(cc, flags, sources, objdir, jobs)
-    link = [cc, *flags, "-o", str(target), *map(str, objs), "-lm"]
+    # link beside the target, then rename: a running emulator that has the old library
+    # mapped keeps its inode instead of seeing the file rewritten under it
+    tmp = target.with_name(f".{target.name}.{os.getpid()}")
+    link = [cc, *flags, "-o", str(tmp), *map(str, objs), "-lm"]
     if kind == "lib":
         link.insert(1, "-shared")
     _run(link)
+    os.replace(tmp, target)
     manifest.write_text(json.dumps({
         "key": key, "kind": kind, "sanitize": sanitize, "compiler": cc, "flags": flags,
         "nx": nx, "inputs": inputs, "firmware_inputs": firmware_inputs,
