@@ -31,11 +31,12 @@ import select
 import struct
 import termios
 import threading
-import tty
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
+
+from hil.pty import Pty, open_pty
 
 __all__ = [
     "Addr", "Inst", "Err", "BAUD_RATES", "MODEL_XM430_W350", "Servo", "DxlBus", "Pty",
@@ -796,33 +797,3 @@ class DxlBus:
         self.stop()
 
 
-@dataclass
-class Pty:
-    """A pseudo-terminal for the bus: the bus serves ``master``; hosts open ``path``.
-
-    ``slave`` stays open for the Pty's life: when the host closes the port (dynamixel-sdk
-    does on every setBaudRate) the master would otherwise read EIO and lose its termios.
-    """
-    master: int
-    slave: int
-    path: str
-
-    def close(self) -> None:
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-    def __enter__(self) -> Pty:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def open_pty() -> Pty:
-    """A raw pty (no echo, no line discipline), ready for a :class:`DxlBus`."""
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    return Pty(master, slave, os.ttyname(slave))

@@ -18,14 +18,12 @@ The truth socket speaks JSON lines; see :class:`hil.truth.TruthClient` for the c
 from __future__ import annotations
 
 import errno
-import fcntl
 import json
 import math
 import os
 import select
 import signal
 import socket
-import struct
 import sys
 import tempfile
 import termios
@@ -36,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from codegen.robot import Robot
+from hil.pty import Pty, open_pty
 from hil.world import Fault, FaultError, World, parse_fault, record_dict
 
 __all__ = ["Emulator", "EmulatorOptions", "parse_speed"]
@@ -69,31 +68,6 @@ class EmulatorOptions:
     record_every_us: int = 1000
 
 
-class _Pty:
-    """A raw pty whose slave we keep open, so the master never reads EIO between the host's
-    close and re-open (dynamixel-sdk re-opens on every setBaudRate; a CLI per command)."""
-
-    def __init__(self) -> None:
-        import tty
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        tty.setraw(self.master)
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self.slave)
-
-    def unread(self) -> int:
-        """Bytes written to the master that no slave reader has taken yet."""
-        buf = fcntl.ioctl(self.slave, termios.FIONREAD, b"\0\0\0\0")
-        return int(struct.unpack("i", buf)[0])
-
-    def close(self) -> None:
-        for fd in (self.master, self.slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
-
-
 class _Client:
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
@@ -110,8 +84,8 @@ class Emulator:
     def __init__(self, world: World, robot: Robot, opts: EmulatorOptions) -> None:
         self.world, self.robot, self.opts = world, robot, opts
         self.world.faults(opts.faults)
-        self.host: _Pty | None = None
-        self.dxl: _Pty | None = None
+        self.host: Pty | None = None
+        self.dxl: Pty | None = None
         self.bus: Any = None
         self.servos: list[Any] = []
         self.tmpdir: Path | None = None
@@ -128,8 +102,8 @@ class Emulator:
 
     # lifecycle ----------------------------------------------------------------------------
     def open(self) -> None:
-        self.host = _Pty()
-        self.dxl = _Pty()
+        self.host = open_pty(nonblocking=True)
+        self.dxl = open_pty(nonblocking=True)
         self._open_bus()
         self.tmpdir = Path(tempfile.mkdtemp(prefix="balbot-emu-"))
         self.sock_path = self.tmpdir / "truth.sock"
