@@ -7,6 +7,7 @@ names are read line by line: `printf 'up\\nup\\nleft\\nq\\n' | balbot teleop --p
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 
@@ -42,7 +43,9 @@ def run(args: argparse.Namespace) -> int:
 
     def show(line: str) -> None:
         if interactive:                        # redraw one line in place
-            sys.stdout.write("\r" + line[:200] + "\x1b[K")
+            # one row, never wrapped: a wrapped line would scroll on every refresh
+            width = shutil.get_terminal_size((100, 24)).columns - 1
+            sys.stdout.write("\r" + line[:width] + "\x1b[K")
             sys.stdout.flush()
         elif time.monotonic() - last_print[0] >= 1.0:   # a log, not a flood
             last_print[0] = time.monotonic()
