@@ -36,6 +36,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
+from codegen.crc import crc16_table
 from hil.pty import Pty, open_pty
 
 __all__ = [
@@ -229,17 +230,7 @@ _EXTENDED_POSITION = 1_048_575
 
 
 # --- wire format ------------------------------------------------------------------------
-def _make_crc_table() -> list[int]:
-    table = []
-    for i in range(256):
-        c = i << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x8005) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return table
-
-
-_CRC_TABLE = _make_crc_table()
+_CRC_TABLE = crc16_table(0x8005)  # Dynamixel Protocol 2.0 CRC
 
 
 def crc16(data: bytes | bytearray, crc: int = 0) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from codegen.crc import crc16_table
 from codegen.protocol.model import Protocol
 from codegen.protocol.render import environment, source_name, write
 
@@ -11,18 +12,6 @@ __all__ = ["generate", "OUTPUTS"]
 
 # (template, output) pairs, listed explicitly.
 OUTPUTS = (("balbot_proto.h.j2", "balbot_proto.h"), ("balbot_proto.c.j2", "balbot_proto.c"))
-
-
-def crc16_ccitt_table() -> list[int]:
-    """CRC-16/CCITT-FALSE (poly 0x1021) byte table: the firmware's CRC costs one lookup per
-    byte instead of eight shift/xor steps (telemetry frames dominated the control step)."""
-    table = []
-    for byte in range(256):
-        c = byte << 8
-        for _ in range(8):
-            c = ((c << 1) ^ 0x1021) if c & 0x8000 else (c << 1)
-        table.append(c & 0xFFFF)
-    return table
 
 
 def _helpers(model: Protocol) -> set[str]:
@@ -42,6 +31,8 @@ def _rows(table: list[int], per_row: int = 8) -> list[str]:
 def generate(model: Protocol, outdir: Path) -> list[Path]:
     env = environment()
     ctx = {"p": model, "source": source_name(model), "source_sha256": model.source_sha256,
-           "crc_rows": _rows(crc16_ccitt_table()), "helpers": _helpers(model)}
+           # CRC-16/CCITT-FALSE by table: one lookup per byte instead of eight shift/xor
+           # steps (the telemetry frame's CRC dominated the firmware's step)
+           "crc_rows": _rows(crc16_table(0x1021)), "helpers": _helpers(model)}
     return [write(Path(outdir) / out, env.get_template(tpl).render(**ctx))
             for tpl, out in OUTPUTS]
