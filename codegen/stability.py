@@ -20,8 +20,9 @@ def closed_loop_map(nominal: Robot, plant_robot: Robot | None = None,
                     params: dict[str, float] | None = None,
                     mur: tuple[float, float] = (0.0, 0.0)) -> tuple[ca.Function, int]:
     """One control period as a map ``xi -> xi+`` with ``xi = (plant x, controller state,
-    goal in flight, previous ticks)``. Tracking mode with the reference riding on the robot
-    (zero error) at velocities ``mur``."""
+    goals in flight (oldest first), previous ticks)``. Tracking mode with the reference
+    riding on the robot (zero error) at velocities ``mur``. The latency may span several
+    control periods, as in hil.sim."""
     from hil.plant_model import NX, build_plant
 
     plant_robot = plant_robot or nominal
@@ -34,30 +35,42 @@ def closed_loop_map(nominal: Robot, plant_robot: Robot | None = None,
         par[names.index(k)] = v
     T = 1.0 / nominal["control_rate_hz"]
     sub = int(round(T * plant_robot["plant_rate_hz"]))
-    lat = int(round(plant_robot["actuation_latency"] * plant_robot["plant_rate_hz"]))
-    if lat > sub:
-        raise ValueError("latency longer than one control period is not modelled here")
-    ns = len(ctl.STATE)
-    xi = ca.SX.sym("xi", NX + ns + 4 + 2)
-    x, st, u_old, tick_prev = xi[:NX], xi[NX:NX + ns], xi[NX + ns:NX + ns + 4], xi[NX + ns + 4:]
+    delay, lat = divmod(_latency_steps(plant_robot), sub)
+    ns, ng = len(ctl.STATE), 4 * (delay + 1)
+    xi = ca.SX.sym("xi", NX + ns + ng + 2)
+    x, st = xi[:NX], xi[NX:NX + ns]
+    goals, tick_prev = xi[NX + ns:NX + ns + ng], xi[NX + ns + ng:]
     d = ca.DM([0, 0, 0, 1, 1])
+    # goals = (goals not yet due, oldest first; the goal applied in the last period)
+    pending, u_old = goals[:ng - 4], goals[ng - 4:]
     imu, wv, wt, kt = sens(x, u_old, d, ca.DM.zeros(5))
     ref = ca.vertcat(st[0], st[1], st[2], mur[0], mur[1], 0)  # reference = robot pose
     goal, st_n, _ = step(ca.vertcat(imu, wv, wt - tick_prev, kt), st, ref,
                          ca.DM([1, 0, 0, 0, 0]), par)
+    fifo = ca.vertcat(pending, goal)
+    u_new = fifo[:4]  # the goal computed `delay` periods ago
     for i in range(sub):
-        x = pstep(x, u_old if i < lat else goal, d)
-    xi_next = ca.vertcat(x, st_n, goal, wt)
+        x = pstep(x, u_old if i < lat else u_new, d)
+    goals_next = ca.vertcat(fifo[4:], u_new)
+    xi_next = ca.vertcat(x, st_n, goals_next, wt)
     return ca.Function("closed_loop", [xi], [xi_next]), xi.numel()
 
 
-def equilibrium(nominal: Robot) -> np.ndarray:
+def _latency_steps(plant_robot: Robot) -> int:
+    return int(round(plant_robot["actuation_latency"] * plant_robot["plant_rate_hz"]))
+
+
+def equilibrium(nominal: Robot, plant_robot: Robot | None = None) -> np.ndarray:
     from hil.plant_model import NX, initial_state
 
-    ns = len(ctl.STATE)
-    xi = np.zeros(NX + ns + 4 + 2)
-    xi[:NX] = initial_state(nominal)
-    xi[NX + ns + 2:NX + ns + 4] = nominal["knee_zero_ticks"]
+    plant_robot = plant_robot or nominal
+    sub = int(round(plant_robot["plant_rate_hz"] / nominal["control_rate_hz"]))
+    delay = _latency_steps(plant_robot) // sub
+    ns, ng = len(ctl.STATE), 4 * (delay + 1)
+    xi = np.zeros(NX + ns + ng + 2)
+    xi[:NX] = initial_state(plant_robot)
+    for k in range(delay + 1):  # knee goals at the zero position, wheels at rest
+        xi[NX + ns + 4 * k + 2:NX + ns + 4 * k + 4] = nominal["knee_zero_ticks"]
     return xi
 
 
@@ -70,7 +83,7 @@ def spectral_radius(nominal: Robot | None = None, plant_robot: Robot | None = No
     F, n = closed_loop_map(nominal, plant_robot, params)
     xi = ca.SX.sym("xi", n)
     J = ca.Function("J", [xi], [ca.jacobian(F(xi), xi)])
-    A = np.array(J(equilibrium(nominal)))
+    A = np.array(J(equilibrium(nominal, plant_robot)))
     ev = np.linalg.eigvals(A)
     # unit eigenvalues from x, y, yaw, absolute wheel angles and odometry pose
     ev = sorted(ev, key=lambda e: -abs(e))

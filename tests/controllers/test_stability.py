@@ -31,3 +31,11 @@ def test_sliding_surface_weights_beyond_the_zero_dynamics_bound_destabilise(robo
 def test_too_large_a_speed_integral_destabilises(robot):
     assert spectral_radius(robot, params={"k_i_speed": 1.0}) < 1.0
     assert spectral_radius(robot, params={"k_i_speed": 5.0}) > 1.0
+
+
+def test_smc_keeps_the_loop_stable_at_a_latency_where_the_lqr_baseline_loses_it(robot):
+    """40 ms from sample to actuation (eight control periods): the linearised loop says
+    what the simulation shows in `make bench` (LQR falls, SMC tracks)."""
+    plant = robot.with_overrides({"actuation_latency": 0.04})
+    assert spectral_radius(robot, plant, {"controller": 0}) < 1.0
+    assert spectral_radius(robot, plant, {"controller": 1}) > 1.0
