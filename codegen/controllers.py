@@ -225,13 +225,13 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
 
     # --- LQR baseline (same nominal model, same conversion) ------------------------------
     K, k_yaw = lqr_gains(robot, m)
-    xl, rl, wl, zl = sym("x", 3), sym("ref", 2), sym("w"), sym("z")
+    xl, rl, wl, zl, zl_max = sym("x", 3), sym("ref", 2), sym("w"), sym("z"), sym("z_max")
     evl = xl[2] - rl[0]
     c_l = ca.vertcat(-(K[0] * xl[0] + K[1] * xl[1] + K[2] * evl + K[3] * zl),
                      -k_yaw * (wl - rl[1]))
-    zl_next = clamp(zl + T * evl, -robot["z_max"], robot["z_max"])
-    f["lqr"] = ca.Function("lqr", [xl, rl, wl, zl], [c_l, zl_next], ["x", "ref", "w", "z"],
-                           ["c", "z_next"])
+    zl_next = clamp(zl + T * evl, -zl_max, zl_max)  # the live z_max of [gains.balance]
+    f["lqr"] = ca.Function("lqr", [xl, rl, wl, zl, zl_max], [c_l, zl_next],
+                           ["x", "ref", "w", "z", "z_max"], ["c", "z_next"])
 
     f["control_step"] = _control_step(robot, f)
     return f
@@ -289,7 +289,7 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     xb = ca.vertcat(pitch, prate, v)
     c_th, z_smc, s1 = f["balance_smc"](xb, ca.vertcat(v_ref, v_ref_dot), z, G("balance"))
     c_y, s_eta = f["yaw_smc"](wy, ca.vertcat(w_ref, w_ref_dot), G("yaw"))
-    c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z)
+    c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z, P("z_max"))
     use_lqr = P("controller") > 0.5
     c = ca.vertcat(ca.if_else(use_lqr, c_lqr[0], c_th), ca.if_else(use_lqr, c_lqr[1], c_y))
     z_next = ca.if_else(use_lqr, z_lqr, z_smc)
