@@ -15,6 +15,7 @@ from typing import Any
 
 import casadi as ca
 
+from codegen.model import reduced_model
 from codegen.robot import Robot
 
 __all__ = ["firmware_config", "GAIN_SECTIONS", "ConfigError"]
@@ -26,6 +27,12 @@ GAIN_SECTIONS = {
     "gains.motion": "motion_command",
     "gains.knee": "knee_level",
 }
+
+# Safety margin on the balance SMC's r2/r1 (eq. 31): c_theta's denominator r1*B4 + r2*B2 of
+# the reduced model (B4 < 0 < B2) crosses zero at r2/r1 = -B4/B2, and the sliding dynamics are
+# unstable above it (tests/controllers/test_stability.py). The firmware refuses r1, r2 with
+# r2 >= R2_OVER_R1_MARGIN * (-B4/B2) * r1.
+R2_OVER_R1_MARGIN = 0.9
 
 # Core constants taken from robot.toml as integers (name in the file -> C macro).
 _INT_CONSTANTS = {
@@ -109,8 +116,20 @@ def firmware_config(robot: Robot, blocks: dict[str, ca.Function]) -> dict[str, A
         {"macro": "BALBOT_KNEE_GOAL_MIN", "value": math.ceil(lo), "name": "knee_min in ticks"},
         {"macro": "BALBOT_KNEE_GOAL_MAX", "value": math.floor(hi), "name": "knee_max in ticks"},
     ]
+    rm = reduced_model(robot)
+    if not (rm.B4 < 0.0 < rm.B2):
+        raise ConfigError(f"reduced model B2={rm.B2:g}, B4={rm.B4:g}: expected B4 < 0 < B2")
+    r2_over_r1_max = R2_OVER_R1_MARGIN * (-rm.B4 / rm.B2)
+    r1, r2 = robot["r1"], robot["r2"]
+    if not r2 < r2_over_r1_max * r1:
+        raise ConfigError(f"r2/r1 = {r2 / r1:g} is not below {r2_over_r1_max:.4g} "
+                          f"({R2_OVER_R1_MARGIN} * -B4/B2): the balance SMC would be unstable")
+    floats.append({"macro": "BALBOT_R2_OVER_R1_MAX", "value": _c_float(r2_over_r1_max),
+                   "doc": f"balance SMC needs r2 < this * r1 ({R2_OVER_R1_MARGIN} * -B4/B2, "
+                          "codegen.model.reduced_model)"})
     digest = robot.digest()
     if not re.fullmatch(r"[0-9a-f]{16}", digest):
         raise ConfigError(f"robot digest {digest!r} is not 16 hex digits")
     return {"params": params, "gains": gains, "ints": ints, "floats": floats,
-            "robot_digest": digest, "param_count": len(params)}
+            "robot_digest": digest, "param_count": len(params),
+            "r2_over_r1_max_text": f"{r2_over_r1_max:.3f}"}
