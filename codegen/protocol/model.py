@@ -164,8 +164,10 @@ class Protocol:
 
 
 def cobs_max_len(n: int) -> int:
-    """COBS output length bound for ``n`` input bytes (one overhead byte per 254)."""
-    return n + max(1, (n + 253) // 254)
+    """COBS output length bound for ``n`` input bytes: one code byte per started 254-byte
+    block, plus one more when ``n`` is a multiple of 254 (an encoder that ends a full block
+    starts an empty one: 254 non-zero bytes encode to 256)."""
+    return n + n // 254 + 1
 
 
 def crc16(data: bytes | bytearray, crc: int = 0xFFFF) -> int:

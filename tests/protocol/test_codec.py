@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from codegen.protocol.model import cobs_max_len
 from host import protocol as P
 from tests.protocol.golden import GOLDEN
 from tests.protocol.strategies import frames, messages
@@ -31,7 +32,7 @@ def test_every_message_round_trips_through_a_frame(name: str, data: st.DataObjec
 def test_cobs_round_trips_any_bytes(data: bytes) -> None:
     enc = P.cobs_encode(data)
     assert b"\x00" not in enc
-    assert len(enc) <= len(data) + max(1, (len(data) + 253) // 254)
+    assert len(enc) <= cobs_max_len(len(data))
     assert P.cobs_decode(enc) == data
 
 
@@ -41,6 +42,13 @@ def test_cobs_round_trips_any_bytes(data: bytes) -> None:
 def test_cobs_block_boundaries(data: bytes) -> None:
     enc = P.cobs_encode(data)
     assert b"\x00" not in enc and P.cobs_decode(enc) == data
+    assert len(enc) <= cobs_max_len(len(data))
+
+
+@pytest.mark.parametrize(("n", "encoded"), [(0, 1), (253, 254), (254, 256), (508, 511)])
+def test_cobs_bound_is_exact_for_non_zero_runs(n: int, encoded: int) -> None:
+    """All-non-zero input is COBS's worst case; a full 254-byte block costs two code bytes."""
+    assert len(P.cobs_encode(b"\x01" * n)) == encoded == cobs_max_len(n)
 
 
 def test_crc_is_ccitt_false() -> None:
