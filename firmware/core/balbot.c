@@ -23,6 +23,7 @@
 #define MOTOR_BACKOFF_MAX 200u   /* ...doubling up to 1 s at 200 Hz */
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
+#define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
 #define BATTERY_TAU_S 1.0f       /* low-pass of the battery reading */
 #define BATTERY_HYST_V 0.2f      /* the low-battery flag clears this much above the limit */
 #define ALL_MOTORS ((uint8_t)((1u << HAL_NUM_MOTORS) - 1u))
@@ -49,12 +50,14 @@ static struct {
   ref_point_t last_pushed;     /* the newest point received: onboard mode starts from it */
   bool have_pushed;
   /* safety */
-  bool tilt_latched, motor_latched;
+  bool tilt_latched, motor_latched, imu_latched;
+  bool imu_bad;                /* the last IMU read failed or was not finite */
   unsigned motor_skip, motor_backoff;
   hal_motors_t motors;         /* last good group read */
   uint64_t overrun_until_us;
   float battery_filt;
   bool torque_known, wheels_cmd_on, knees_cmd_on;
+  uint64_t torque_sent_us;     /* when the last torque write went out */
 } g;
 
 static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
@@ -78,42 +81,72 @@ void balbot_init(void) {
 
 /* ---- commands ---------------------------------------------------------------------- */
 
+static uint64_t stale_us(void) {
+  return (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
+}
+
+/* The latest reference point whose time has come (t_us <= now), if any: the one track mode
+ * propagates, or the newest due point still queued (queued points are in time order). */
+static bool latest_due_point(uint64_t now, ref_point_t *out) {
+  bool found = false;
+  if (g.st.mode == BALBOT_MODE_TRACK && g.have_point) {
+    *out = g.point;
+    found = true;
+  }
+  for (unsigned i = 0; i < g.ring_count; ++i) {
+    const ref_point_t *p = &g.ring[(g.ring_head + i) % TRACK_RING];
+    if (p->t_us > now) break;
+    *out = *p;
+    found = true;
+  }
+  return found;
+}
+
 bool balbot_set_mode(balbot_mode_t mode) {
   if ((unsigned)mode > (unsigned)BALBOT_MODE_ONBOARD) return false;
-  g.st.last_host_us = hal_time_us();
+  const uint64_t now = hal_time_us();
+  if (mode != BALBOT_MODE_IDLE) {
+    const bool armed = g.st.mode != BALBOT_MODE_IDLE && !g.tilt_latched && !g.motor_latched &&
+                       !g.imu_latched;
+    if (!armed) {
+      /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): only near upright,
+       * with fresh sensor data (have_ticks: the last step sensed everything), every servo
+       * answering and the IMU working. A refused command does not feed the watchdog. */
+      const bool upright = fabsf(g.st.att[0]) < P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
+      if (!g.have_ticks || !upright || g.imu_bad) return false;
+      if (g.st.faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR)) return false;
+      g.tilt_latched = g.motor_latched = g.imu_latched = false;
+      set_fault(BALBOT_FAULT_TILT, false);
+      set_fault(BALBOT_FAULT_IMU, false);
+    }
+  }
+  g.st.last_host_us = now;
   set_fault(BALBOT_FAULT_HOST_TIMEOUT, false);
-  if (mode == BALBOT_MODE_IDLE) {
-    g.st.mode = BALBOT_MODE_IDLE;
-    return true;
-  }
-  const bool armed = g.st.mode != BALBOT_MODE_IDLE && !g.tilt_latched && !g.motor_latched;
-  if (!armed) {
-    /* Arming (from idle, after a tilt cutoff or a motor fault): only near upright, with
-     * fresh sensor data, every servo answering and the IMU working. */
-    const bool upright = fabsf(g.st.att[0]) < P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
-    if (!g.have_ticks || !upright) return false;
-    if (g.st.faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR | BALBOT_FAULT_IMU))
-      return false;
-    g.tilt_latched = g.motor_latched = false;
-    set_fault(BALBOT_FAULT_TILT, false);
-  }
   if (mode == BALBOT_MODE_ONBOARD) {
-    /* Constant v_r, w_r of the last point received, propagated on board from it. A point
-     * older than host_timeout_ms would put the reference far ahead (the robot would race
-     * to it): then start from where the robot is, with that point's v_r, w_r. */
-    const uint64_t now = hal_time_us();
-    const uint64_t stale_us = (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
-    if (g.have_pushed && !(now > g.last_pushed.t_us && now - g.last_pushed.t_us > stale_us)) {
-      g.point = g.last_pushed;
+    /* Constant v_r, w_r of the latest due point, propagated on board from it (never from a
+     * point still in the future: that would jump the reference ahead). A point older than
+     * host_timeout_ms would put the reference far ahead (the robot would race to it), and
+     * with no due point there is nothing to start from: then start from where the robot
+     * is, with that point's (or the newest one's) v_r, w_r. */
+    ref_point_t due;
+    if (latest_due_point(now, &due) && now - due.t_us <= stale_us()) {
+      g.point = due;
     } else {
       memset(&g.point, 0, sizeof g.point);
       memcpy(g.point.q, g.st.pose, sizeof g.st.pose);
-      if (g.have_pushed) memcpy(g.point.q + 3, g.last_pushed.q + 3, 2 * sizeof(float));
+      if (latest_due_point(now, &due)) memcpy(g.point.q + 3, due.q + 3, 2 * sizeof(float));
+      else if (g.have_pushed) memcpy(g.point.q + 3, g.last_pushed.q + 3, 2 * sizeof(float));
       g.point.t_us = now;
     }
     g.have_point = true;
   } else if (mode == BALBOT_MODE_TRACK && g.st.mode != BALBOT_MODE_TRACK) {
-    g.have_point = false; /* wait for the first due point */
+    /* Wait for the first due point; points queued before and now overdue are dropped (one
+     * of them would be propagated by its whole age: a reference metres away). */
+    g.have_point = false;
+    while (g.ring_count > 0 && g.ring[g.ring_head].t_us <= now) {
+      g.ring_head = (g.ring_head + 1u) % TRACK_RING;
+      g.ring_count--;
+    }
   }
   if (mode == BALBOT_MODE_TELEOP && g.st.mode != BALBOT_MODE_TELEOP)
     g.sp_v = g.sp_w = 0.0f; /* never resume an old setpoint */
@@ -150,8 +183,14 @@ bool balbot_push_reference(uint64_t t_us, const float qr[3], const float mur[2])
   balbot_heartbeat();
   if (g.ring_count > 0) {
     /* Points come in time order; an older one means the host restarted its stream. */
-    const ref_point_t *newest = &g.ring[(g.ring_head + g.ring_count - 1u) % TRACK_RING];
-    if (t_us <= newest->t_us) g.ring_count = 0;
+    ref_point_t *newest = &g.ring[(g.ring_head + g.ring_count - 1u) % TRACK_RING];
+    if (t_us == newest->t_us) { /* the same point again (a re-send): update it in place */
+      memcpy(newest->q, qr, 3 * sizeof(float));
+      memcpy(newest->q + 3, mur, 2 * sizeof(float));
+      g.last_pushed = *newest;
+      return true;
+    }
+    if (t_us < newest->t_us) g.ring_count = 0;
   }
   if (g.ring_count == TRACK_RING) { /* full: the oldest queued point goes */
     g.ring_head = (g.ring_head + 1u) % TRACK_RING;
@@ -175,14 +214,24 @@ bool balbot_param_get(uint16_t id, float *value) {
   return true;
 }
 
-bool balbot_param_set(uint16_t id, float value) {
-  if (id >= BALBOT_PARAM_COUNT) return false;
+const char *balbot_param_refusal(uint16_t id, float value) {
+  if (id >= BALBOT_PARAM_COUNT) return "no such id";
   const balbot_param_def_t *d = &balbot_param_defs[id];
-  if (!(value >= d->min && value <= d->max)) return false; /* NaN fails too */
-  if (id == BALBOT_P_CONTROLLER) {
-    if (value != 0.0f && value != 1.0f) return false;
+  if (!(value >= d->min && value <= d->max)) return "outside [min, max]"; /* NaN too */
+  if (id == BALBOT_P_CONTROLLER && value != 0.0f && value != 1.0f) return "controller: 0 or 1";
+  /* eq. 31-33: c_theta's denominator r1*B4 + r2*B2 crosses zero at r2/r1 = -B4/B2 and the
+   * sliding dynamics are unstable above it; BALBOT_R2_OVER_R1_MAX keeps a margin. */
+  const float r1 = id == BALBOT_P_R1 ? value : g.param[BALBOT_P_R1];
+  const float r2 = id == BALBOT_P_R2 ? value : g.param[BALBOT_P_R2];
+  if ((id == BALBOT_P_R1 || id == BALBOT_P_R2) && !(r2 < BALBOT_R2_OVER_R1_MAX * r1))
+    return "unstable: need r2<" BALBOT_R2_OVER_R1_MAX_TEXT "*r1";
+  return NULL;
+}
+
+bool balbot_param_set(uint16_t id, float value) {
+  if (balbot_param_refusal(id, value) != NULL) return false;
+  if (id == BALBOT_P_CONTROLLER)
     return balbot_set_controller(value == 0.0f ? BALBOT_CTRL_SMC : BALBOT_CTRL_LQR);
-  }
   g.param[id] = value;
   return true;
 }
@@ -192,8 +241,9 @@ const balbot_status_t *balbot_status(void) { return &g.st; }
 /* ---- sensing ----------------------------------------------------------------------- */
 
 static bool read_motors(void) {
-  /* A silent servo makes every group read wait for the bus timeout (~11 ms, two control
-   * periods): after a failure read only every motor_backoff steps (doubling, capped), so
+  /* A silent servo makes every group read wait for the bus timeout (several control
+   * periods: ~11 ms or ~35 ms at 1 Mbit/s depending on the DynamixelSDK port handler's
+   * LATENCY_TIMER, see hal_opencr.cpp): after a failure read only every motor_backoff steps (doubling, capped), so
    * the loop keeps its rate and keeps the wheels stopped meanwhile. */
   if (g.motor_skip > 0) {
     g.motor_skip--;
@@ -228,13 +278,17 @@ static void update_battery(void) {
   else if (g.battery_filt > lo + BATTERY_HYST_V) set_fault(BALBOT_FAULT_LOW_BATTERY, false);
 }
 
-static void apply_torque(bool wheels, bool knees) {
-  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on) return;
-  /* Remembered only once the write went out: a failed write is retried next period. */
+static void apply_torque(uint64_t now, bool wheels, bool knees) {
+  /* A sync write gets no status packet, so "sent" is not "received": while the wheels are
+   * meant to be off, torque-off is re-sent every TORQUE_REFRESH_US in case a packet was
+   * lost. Remembered only once the write went out: a failed write is retried next period. */
+  const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
+  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
   if (hal_motors_torque(wheels, knees)) {
     g.torque_known = true;
     g.wheels_cmd_on = wheels;
     g.knees_cmd_on = knees;
+    g.torque_sent_us = now;
   }
 }
 
@@ -253,14 +307,18 @@ static void track_take_due(uint64_t now) {
 /* ref (x_r, y_r, theta_r, v_r, w_r, dt) and whether to track; false: balance in place. */
 static bool fill_reference(uint64_t now, float ref[BALBOT_REF_N]) {
   memset(ref, 0, BALBOT_REF_N * sizeof(float));
+  bool tracking = (g.st.mode == BALBOT_MODE_TRACK || g.st.mode == BALBOT_MODE_ONBOARD) &&
+                  g.have_point;
   if (g.st.mode == BALBOT_MODE_TRACK) {
     track_take_due(now);
-    set_fault(BALBOT_FAULT_TRACK_STARVED, g.ring_count == 0);
+    tracking = g.have_point;
+    /* A point propagated for longer than host_timeout_ms is stale (eq. 36 would carry it
+     * by its whole age): balance in place until a fresh one is due. */
+    if (tracking && now > g.point.t_us && now - g.point.t_us > stale_us()) tracking = false;
+    set_fault(BALBOT_FAULT_TRACK_STARVED, g.ring_count == 0 || (g.have_point && !tracking));
   } else {
     set_fault(BALBOT_FAULT_TRACK_STARVED, false);
   }
-  const bool tracking = (g.st.mode == BALBOT_MODE_TRACK || g.st.mode == BALBOT_MODE_ONBOARD) &&
-                        g.have_point;
   if (!tracking) return false;
   ref[BALBOT_REF_X_R] = g.point.q[0];
   ref[BALBOT_REF_Y_R] = g.point.q[1];
@@ -276,11 +334,21 @@ static bool fill_reference(uint64_t now, float ref[BALBOT_REF_N]) {
 
 /* ---- the control step -------------------------------------------------------------- */
 
-static void wheels_off(bool knees_hold) {
-  apply_torque(false, knees_hold);
+/* Wheels off: torque off (re-sent periodically) and zero goal velocities every period, so a
+ * lost torque-off packet never leaves a wheel running on its last goal. */
+static void wheels_off(uint64_t now, bool knees_hold) {
+  apply_torque(now, false, knees_hold);
+  const int32_t stop[2] = {0, 0};
+  (void)hal_motors_write(stop, g.st.knee_goal);
   g.st.wheels_on = false;
   g.st.wheel_goal[0] = g.st.wheel_goal[1] = 0;
   g.was_driving = false;
+}
+
+static bool imu_finite(const hal_imu_t *imu) {
+  /* gyro_raw is int16 (always finite); a NaN angle would pass the clamps as a full-speed
+   * command (fmin(fmax(NaN, lo), hi) = lo) and slip through the tilt cutoff. */
+  return isfinite(imu->rpy_deg[0]) && isfinite(imu->rpy_deg[1]) && isfinite(imu->rpy_deg[2]);
 }
 
 static void copy_telemetry(void) {
@@ -319,15 +387,20 @@ static void control_step(uint64_t now) {
 
   /* -- sense ---------------------------------------------------------------------- */
   hal_imu_t imu;
-  const bool imu_ok = hal_imu_read(&imu);
-  set_fault(BALBOT_FAULT_IMU, !imu_ok);
+  memset(&imu, 0, sizeof imu);
+  const bool imu_ok = hal_imu_read(&imu) && imu_finite(&imu);
+  g.imu_bad = !imu_ok;
+  /* Latched like a tilt: once the IMU failed while driving, re-arming needs a mode command
+   * (and the upright check), never just the IMU coming back. */
+  if (!imu_ok && st->mode != BALBOT_MODE_IDLE) g.imu_latched = true;
+  set_fault(BALBOT_FAULT_IMU, !imu_ok || g.imu_latched);
   const bool motors_ok = read_motors();
   if (!motors_ok) g.motor_latched = true; /* safe stop until a host mode command re-arms */
   update_battery();
   if (!imu_ok || !motors_ok) {
     /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
      * the problem. */
-    wheels_off(st->mode != BALBOT_MODE_IDLE && motors_ok);
+    wheels_off(now, st->mode != BALBOT_MODE_IDLE && motors_ok);
     g.have_ticks = false;
     return;
   }
@@ -374,27 +447,35 @@ static void control_step(uint64_t now) {
   float goal[BALBOT_GOAL_N];
   balbot_control_step(sens, g.state, ref, cmd, g.param, goal, g.state, g.telem);
   copy_telemetry();
-  if (st->mode == BALBOT_MODE_ONBOARD && g.have_point && now - g.point.t_us > REBASE_US) {
+  if (st->mode == BALBOT_MODE_ONBOARD && g.have_point && now > g.point.t_us &&
+      now - g.point.t_us > REBASE_US) {
     /* Keep dt small so float time keeps its resolution over long runs. */
     memcpy(g.point.q, st->qr, sizeof st->qr);
     g.point.t_us = now;
   }
   for (int i = 0; i < BALBOT_STATE_N; ++i)
     if (!isfinite(g.state[i])) { /* never carry a NaN into the next period */
+      /* Keep the odometry pose when it is still finite (the wheels did not jump). */
+      float pose[3] = {g.state[BALBOT_STATE_X], g.state[BALBOT_STATE_Y],
+                       g.state[BALBOT_STATE_THETA]};
+      if (!isfinite(pose[0]) || !isfinite(pose[1]) || !isfinite(pose[2]))
+        memcpy(pose, st->pose, sizeof pose);
+      if (!isfinite(pose[0]) || !isfinite(pose[1]) || !isfinite(pose[2]))
+        memset(pose, 0, sizeof pose);
       memset(g.state, 0, sizeof g.state);
+      g.state[BALBOT_STATE_X] = pose[0];
+      g.state[BALBOT_STATE_Y] = pose[1];
+      g.state[BALBOT_STATE_THETA] = pose[2];
       g.was_driving = false;
       break;
     }
 
   /* -- safety --------------------------------------------------------------------- */
-  if (fabsf(st->att[0]) > P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD) g.tilt_latched = true;
+  /* Written so that a NaN pitch counts as tilted (fabsf(NaN) > x is false). */
+  if (!(fabsf(st->att[0]) <= P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD)) g.tilt_latched = true;
   set_fault(BALBOT_FAULT_TILT, g.tilt_latched);
-  if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched) {
-    wheels_off(st->mode != BALBOT_MODE_IDLE);
-    if (st->mode != BALBOT_MODE_IDLE) {
-      const int32_t stop[2] = {0, 0};
-      (void)hal_motors_write(stop, st->knee_goal);
-    }
+  if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched || g.imu_latched) {
+    wheels_off(now, st->mode != BALBOT_MODE_IDLE);
     return;
   }
 
@@ -408,7 +489,7 @@ static void control_step(uint64_t now) {
     wheel[i] = isfinite(w) ? (int32_t)w : 0;
     knee[i] = isfinite(k) ? (int32_t)k : st->knee_goal[i];
   }
-  apply_torque(true, true);
+  apply_torque(now, true, true);
   (void)hal_motors_write(wheel, knee);
   memcpy(st->wheel_goal, wheel, sizeof wheel);
   memcpy(st->knee_goal, knee, sizeof knee);

@@ -30,7 +30,7 @@ enum {
   BALBOT_FAULT_HOST_TIMEOUT = 0x0002u,  /* no setpoint/heartbeat for host_timeout_ms */
   BALBOT_FAULT_MOTOR_MISSING = 0x0004u, /* a servo did not answer the group read */
   BALBOT_FAULT_MOTOR_ERROR = 0x0008u,   /* a servo reported a hardware error */
-  BALBOT_FAULT_IMU = 0x0010u,           /* the IMU was not ready */
+  BALBOT_FAULT_IMU = 0x0010u,           /* IMU not ready or not finite; latched while driving */
   BALBOT_FAULT_LOW_BATTERY = 0x0020u,   /* battery below low_battery_v */
   BALBOT_FAULT_OVERRUN = 0x0040u,       /* a control step overran (set for 1 s; see overruns) */
   BALBOT_FAULT_TRACK_STARVED = 0x0080u  /* track mode: no future reference point queued */
@@ -80,7 +80,10 @@ bool balbot_push_reference(uint64_t t_us, const float qr[3], const float mur[2])
 /* Live parameters: id = index in robot.tunables() (firmware/core generated table). */
 size_t balbot_param_count(void);
 bool balbot_param_get(uint16_t id, float *value);
-bool balbot_param_set(uint16_t id, float value); /* false: unknown id or out of bounds */
+bool balbot_param_set(uint16_t id, float value); /* false: refused, value unchanged */
+/* Why balbot_param_set(id, value) would be refused (unknown id, outside [min, max], or a
+ * balance SMC weight pair r1, r2 with r2 >= BALBOT_R2_OVER_R1_MAX * r1); NULL: accepted. */
+const char *balbot_param_refusal(uint16_t id, float value);
 
 const balbot_status_t *balbot_status(void);
 

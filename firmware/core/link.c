@@ -187,10 +187,12 @@ static void dispatch(const balbot_frame_t *f) {
     case BALBOT_MSG_PARAM_SET_ID: {
       balbot_msg_param_set_t m;
       if (!balbot_msg_param_set_decode(f, &m)) break;
+      const char *why = balbot_param_refusal(m.id, m.value);
       if (m.id >= BALBOT_PARAM_COUNT) {
         send_nack(f, BALBOT_PROTO_NACK_CODE_UNKNOWN_PARAM, "no such id");
-      } else if (!balbot_param_set(m.id, m.value)) {
-        send_nack(f, BALBOT_PROTO_NACK_CODE_OUT_OF_RANGE, "outside [min, max]");
+      } else if (why != NULL || !balbot_param_set(m.id, m.value)) {
+        /* the reason (char[32]) is what the host shows: e.g. the r2/r1 stability limit */
+        send_nack(f, BALBOT_PROTO_NACK_CODE_OUT_OF_RANGE, why != NULL ? why : "refused");
       } else {
         send_ack(f);
         if (reply_budget()) send_param(m.id);

@@ -109,7 +109,8 @@ def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
     try:
         robot = s.connect()
         s.run(0.3)
-        before = s.telemetry[-1]["loop_time_us"]
+        # the least over a few frames: one period in 20 also re-sends torque-off (idle)
+        before = min(t["loop_time_us"] for t in s.telemetry[-10:])
         port, pk = _dxl(s.emu.dxl_port)
         try:
             for dxl_id in IDS:          # EEPROM: torque is off in idle, so it is writable
@@ -118,11 +119,12 @@ def test_return_delay_time_set_over_the_bridge_slows_the_firmwares_bus_reads(
             port.closePort()
         s.telemetry.clear()
         s.run(0.3)
-        after = s.telemetry[-1]["loop_time_us"]
+        after = min(t["loop_time_us"] for t in s.telemetry[-10:])
         # idle: one Sync Read per period, 8 bytes from 4 servos at 1 Mbit/s, 10 bits a byte:
-        # instruction 10 + 4 + 4 bytes, then per servo a status of 10 + 1 + 8 bytes
+        # instruction 10 + 4 + 4 bytes, then per servo a status of 10 + 1 + 8 bytes; then
+        # the zero wheel goals and the knee goals, two Sync Writes of 4 bytes to 2 servos
         byte_us = 10e6 / ROBOT["dxl_baud"]
-        assert before == pytest.approx((18 + 4 * 19) * byte_us, abs=1)
+        assert before == pytest.approx((18 + 4 * 19 + 2 * (14 + 2 * 5)) * byte_us, abs=1)
         # plus 4 servos x 250 x 2 us of Return Delay Time
         assert after - before == pytest.approx(4 * 250 * 2, abs=1)
         assert robot.info is not None

@@ -17,6 +17,9 @@ T_US = int(1e6 / ROBOT["control_rate_hz"])
 BYTE_US = 10e6 / ROBOT["dxl_baud"]          # 8N1
 READ_US = (18 + 4 * 19) * BYTE_US           # Sync Read of 8 bytes from 4 servos
 WRITE_US = 2 * (14 + 2 * 5) * BYTE_US       # two Sync Writes of 4 bytes to 2 servos
+TORQUE_US = (14 + 4 * 2) * BYTE_US          # Sync Write of Torque Enable to 4 servos
+# With the wheels off (idle, faults) the core writes zero goals every period and re-sends
+# torque-off every 100 ms: a period costs the goal writes, sometimes the torque write too.
 
 
 def _balancing(lib: Path) -> World:
@@ -48,7 +51,8 @@ def test_a_silent_servo_costs_the_bus_timeout_in_each_group_read(emu_lib: Path) 
     tel = [f.msg for f in P.Decoder().feed(w.host_tx()) if f.msg.NAME == "telemetry"]
     before = [t for t in tel if t.t_us < 500_000][-1]
     after = [t for t in tel if t.t_us > 510_000 and t.faults & P.Fault.MOTOR_MISSING]
-    assert before.loop_time_us == round(READ_US)
+    assert before.loop_time_us - round(READ_US + WRITE_US) in (0, round(TORQUE_US))
     # the firmware backs off: most periods skip the read; those that read wait the timeout
-    assert max(t.loop_time_us for t in after) == round(READ_US - 19 * BYTE_US + 1000)
+    slowest = max(t.loop_time_us for t in after)
+    assert slowest - round(READ_US - 19 * BYTE_US + 1000 + WRITE_US) in (0, round(TORQUE_US))
     assert w.stats()["bus_timeouts"] >= 1

@@ -51,6 +51,10 @@ bool hal_motors_write(const int32_t wheel[2], const int32_t knee[2]) {
 
 bool hal_motors_torque(bool wheels_on, bool knees_on) {
   fake.torque_calls++;
+  if (fake.torque_lost > 0) { /* a sync write has no status packet: sent, not received */
+    fake.torque_lost--;
+    return true;
+  }
   fake.wheels_on = wheels_on;
   fake.knees_on = knees_on;
   return true;

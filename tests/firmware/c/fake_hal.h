@@ -14,7 +14,8 @@ typedef struct {
   hal_motors_t motors;         /* what a read returns (ok_mask decides who answers) */
   uint32_t motor_reads, motor_writes, torque_calls;
   int32_t wheel_goal[2], knee_goal[2];
-  bool wheels_on, knees_on;
+  bool wheels_on, knees_on;      /* the servos' Torque Enable (what they received) */
+  unsigned torque_lost;          /* the next N torque writes "go out" but never arrive */
   int32_t max_abs_wheel_goal_while_off; /* goals written while wheel torque was off */
   uint8_t rx[4096];
   size_t rx_len, rx_pos;

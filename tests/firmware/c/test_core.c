@@ -3,6 +3,7 @@
  * the fake's simulated clock only: nothing depends on this machine's speed. */
 #include <math.h>
 #include <stdio.h>
+#include <stdlib.h>
 #include <string.h>
 
 #include "balbot.h"
@@ -121,7 +122,9 @@ static void heartbeats_keep_the_host_alive(void) {
 static void a_silent_servo_stops_safely_without_stalling_the_loop(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
-  fake.failed_read_cost_us = 11000u; /* each read with a silent servo waits the bus timeout */
+  /* each read with a silent servo waits the bus timeout: ~35 ms with a port handler whose
+   * LATENCY_TIMER is 16 ms (the worst case; ~11 ms with 4 ms), see hal_opencr.cpp */
+  fake.failed_read_cost_us = 35000u;
   fake.motors.ok_mask = 0x07u;       /* right knee silent */
   const uint32_t steps0 = st->steps, reads0 = fake.motor_reads;
   run_for(2000000);
@@ -406,6 +409,222 @@ static void host_frames_are_dispatched_and_answered(void) {
         "no hello_reply with the robot digest");
 }
 
+
+/* ---- reviewer's safety findings ---------------------------------------------------- */
+
+static void heartbeat_for(uint64_t us) { /* the host stays alive, nothing else */
+  for (uint64_t t = 0; t < us; t += 100000u) {
+    run_for(100000u);
+    balbot_heartbeat();
+  }
+}
+
+static void reentering_track_never_chases_an_overdue_point(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float mu[2] = {0.2f, 0.0f};
+  for (int i = 1; i <= 10; ++i) { /* streamed ahead, then the host leaves track mode */
+    const float q[3] = {0.02f * (float)i, 0.0f, 0.0f};
+    balbot_push_reference(fake.now_us + (uint64_t)i * 100000u, q, mu);
+  }
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "balance refused");
+  heartbeat_for(60000000u); /* a minute balancing: every queued point is long overdue */
+  CHECK(balbot_set_mode(BALBOT_MODE_TRACK), "track refused");
+  run_for(200000);
+  CHECK(fabsf(st->v_ref) < 1e-6f, "v_ref %f: chasing a stale point", (double)st->v_ref);
+  CHECK(fabsf(st->qr[0]) < 1.0f, "x_ref %f m away", (double)st->qr[0]);
+  CHECK(abs(fake.wheel_goal[0]) < 50 && abs(fake.wheel_goal[1]) < 50, "wheel goals %d %d",
+        (int)fake.wheel_goal[0], (int)fake.wheel_goal[1]);
+  CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "not flagged as starved");
+}
+
+static void a_stale_track_point_is_not_propagated(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float q[3] = {0.0f, 0.0f, 0.0f}, mu[2] = {0.3f, 0.0f};
+  balbot_push_reference(fake.now_us + 10000u, q, mu);
+  run_for(300000);
+  balbot_heartbeat();
+  CHECK(st->v_ref > 0.1f,
+        "v_ref %f: fresh point not tracked", (double)st->v_ref);
+  heartbeat_for(1000000u); /* the host alive, but no new point: the last one goes stale */
+  CHECK(fabsf(st->v_ref) < 1e-6f, "v_ref %f: stale point still tracked", (double)st->v_ref);
+  CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "stale point not flagged as starved");
+  CHECK(st->mode == BALBOT_MODE_TRACK && fake.wheels_on, "should balance in place in track");
+  balbot_push_reference(fake.now_us + 10000u, q, mu); /* a fresh point: tracking again */
+  run_for(300000);
+  CHECK(st->v_ref > 0.1f, "v_ref %f: fresh point after a stale one not tracked",
+        (double)st->v_ref);
+}
+
+static void a_resent_point_does_not_wipe_the_queue(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float mu[2] = {0.0f, 0.0f};
+  const uint64_t t = fake.now_us;
+  for (int i = 1; i <= 3; ++i) {
+    const float q[3] = {0.01f * (float)i, 0.0f, 0.0f};
+    balbot_push_reference(t + (uint64_t)i * 20000u, q, mu);
+  }
+  const float q3[3] = {0.03f, 0.0f, 0.0f}; /* the newest again (a re-send) */
+  CHECK(balbot_push_reference(t + 60000u, q3, mu), "re-sent point refused");
+  run_for(30000); /* the first point is due */
+  CHECK(fabsf(st->qr[0] - 0.01f) < 1e-6f, "x_ref %f: queue wiped by a re-send",
+        (double)st->qr[0]);
+  CHECK(!(st->faults & BALBOT_FAULT_TRACK_STARVED), "starved: queue wiped by a re-send");
+}
+
+static void track_to_onboard_starts_from_the_due_point_not_the_furthest(void) {
+  boot();
+  arm(BALBOT_MODE_TRACK);
+  const float q0[3] = {0.0f, 0.0f, 0.0f}, mu[2] = {0.2f, 0.0f};
+  balbot_push_reference(fake.now_us + 10000u, q0, mu);
+  const float qf[3] = {5.0f, 0.0f, 0.0f}; /* streamed far ahead */
+  balbot_push_reference(fake.now_us + 25000000u, qf, mu);
+  run_for(110000); /* 100 ms past the due point */
+  CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
+  run_for(100000);
+  CHECK(fabsf(st->qr[0] - 0.04f) < 0.01f, "x_ref %f, expected ~0.04 (not 5)", (double)st->qr[0]);
+  heartbeat_for(2000000u); /* across the 1 s re-base */
+  CHECK(fabsf(st->qr[0] - 0.44f) < 0.03f, "x_ref %f, expected ~0.44", (double)st->qr[0]);
+}
+
+static void onboard_with_only_a_future_point_starts_from_here(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  const float q[3] = {3.0f, 0.0f, 0.0f}, mu[2] = {0.2f, 0.0f};
+  balbot_push_reference(fake.now_us + 5000000u, q, mu);
+  CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
+  heartbeat_for(1500000u); /* across the re-base: now - t_us must not wrap */
+  CHECK(fabsf(st->qr[0] - st->pose[0] - 0.3f) < 0.03f, "x_ref %f vs x %f: jumped ahead",
+        (double)st->qr[0], (double)st->pose[0]);
+}
+
+static void r2_over_r1_beyond_the_stability_limit_is_refused(void) {
+  boot();
+  float r1 = 0.0f, r2 = 0.0f;
+  balbot_param_get(BALBOT_P_R1, &r1);
+  balbot_param_get(BALBOT_P_R2, &r2);
+  CHECK(r2 < BALBOT_R2_OVER_R1_MAX * r1, "defaults violate the limit");
+  CHECK(BALBOT_R2_OVER_R1_MAX > 2.0f && BALBOT_R2_OVER_R1_MAX < 2.55f, "limit %f",
+        (double)BALBOT_R2_OVER_R1_MAX);
+  const float bad_r2 = 1.01f * BALBOT_R2_OVER_R1_MAX * r1; /* inside [min, max] */
+  CHECK(!balbot_param_set(BALBOT_P_R2, bad_r2), "r2 = %f accepted", (double)bad_r2);
+  CHECK(balbot_param_refusal(BALBOT_P_R2, bad_r2) != NULL, "no reason");
+  const float bad_r1 = 0.99f * r2 / BALBOT_R2_OVER_R1_MAX;
+  CHECK(!balbot_param_set(BALBOT_P_R1, bad_r1), "r1 = %f accepted", (double)bad_r1);
+  float v1 = 0.0f, v2 = 0.0f;
+  balbot_param_get(BALBOT_P_R1, &v1);
+  balbot_param_get(BALBOT_P_R2, &v2);
+  CHECK(v1 == r1 && v2 == r2, "refused set changed r1/r2: %f %f", (double)v1, (double)v2);
+  CHECK(balbot_param_set(BALBOT_P_R2, 0.99f * BALBOT_R2_OVER_R1_MAX * r1), "r2 below refused");
+  CHECK(balbot_param_set(BALBOT_P_R1, 2.0f * r1), "raising r1 refused");
+  CHECK(balbot_param_set(BALBOT_P_R2, 1.5f * BALBOT_R2_OVER_R1_MAX * r1),
+        "r2 within the limit of the new r1 refused");
+}
+
+static void the_r2_over_r1_nack_tells_the_host_why(void) {
+  boot();
+  fake.tx_len = 0;
+  uint8_t buf[128];
+  const balbot_msg_param_set_t bad = {BALBOT_P_R2, 9.0f}; /* in [0, 10], r2/r1 = 9 */
+  fake_rx_push(buf, balbot_msg_param_set_encode(buf, sizeof buf, 5, &bad));
+  run_for(2 * PERIOD);
+  const uint8_t *p = NULL;
+  CHECK(count_frames(BALBOT_MSG_NACK_ID, &p) == 1u && p, "no nack");
+  if (p) {
+    char reason[33] = {0};
+    memcpy(reason, p + 3, 32);
+    CHECK(p[2] == BALBOT_PROTO_NACK_CODE_OUT_OF_RANGE, "code %u", p[2]);
+    CHECK(strstr(reason, "r2<" BALBOT_R2_OVER_R1_MAX_TEXT "*r1") != NULL, "reason '%s'", reason);
+  }
+  float v = 0.0f;
+  balbot_param_get(BALBOT_P_R2, &v);
+  CHECK(v != 9.0f, "r2 changed");
+}
+
+static void a_nan_imu_reading_stops_the_wheels(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  run_for(100000);
+  const float x0 = st->pose[0], y0 = st->pose[1];
+  fake.imu.rpy_deg[1] = NAN;
+  run_for(2 * PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_IMU, "no imu fault for a NaN pitch");
+  CHECK(!fake.wheels_on && fake.wheel_goal[0] == 0 && fake.wheel_goal[1] == 0,
+        "wheels on / goals %d %d with a NaN pitch", (int)fake.wheel_goal[0],
+        (int)fake.wheel_goal[1]);
+  fake.imu.rpy_deg[1] = 0.0f;
+  fake.imu.rpy_deg[0] = INFINITY;
+  run_for(2 * PERIOD);
+  CHECK(!fake.wheels_on && (st->faults & BALBOT_FAULT_IMU), "driving with an infinite roll");
+  CHECK(isfinite(st->pose[0]) && st->pose[0] == x0 && st->pose[1] == y0, "pose lost");
+  fake.imu.rpy_deg[0] = 0.0f;
+  run_for(100000);
+  CHECK(!fake.wheels_on, "re-armed by itself after the NaN");
+}
+
+static void an_imu_dropout_is_latched_until_a_mode_command(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.imu_ok = false;
+  run_for(100000);
+  fake.imu_ok = true;
+  fake_set_pitch_deg(10.0f); /* below the cutoff, above rearm_tilt_deg */
+  run_for(200000);
+  CHECK(!fake.wheels_on, "driving resumed by itself after an IMU dropout");
+  CHECK(st->faults & BALBOT_FAULT_IMU, "imu fault not latched");
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "re-armed at 10 deg");
+  fake_set_pitch_deg(1.0f);
+  run_for(100000);
+  CHECK(!fake.wheels_on, "re-armed without a mode command");
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused upright with the IMU back");
+  run_for(2 * PERIOD);
+  CHECK(fake.wheels_on && !(st->faults & BALBOT_FAULT_IMU), "not re-armed");
+}
+
+static void a_lost_torque_off_is_resent_and_goals_are_zeroed(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  CHECK(fake.wheels_on, "wheels not on");
+  fake.torque_lost = 1; /* the torque-off packet is lost on the bus */
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(2 * PERIOD);
+  CHECK(fake.wheels_on, "test premise: the lost packet did not arrive");
+  CHECK(fake.wheel_goal[0] == 0 && fake.wheel_goal[1] == 0, "wheel goals %d %d not zeroed",
+        (int)fake.wheel_goal[0], (int)fake.wheel_goal[1]);
+  const uint32_t w0 = fake.motor_writes;
+  run_for(150000);
+  CHECK(!fake.wheels_on, "torque-off never re-sent");
+  CHECK(fake.motor_writes - w0 >= 29u, "%u zero-goal writes in 150 ms",
+        fake.motor_writes - w0);
+  /* a tilt cutoff and an IMU fault re-send it too */
+  const unsigned modes[2] = {0u, 1u};
+  for (int k = 0; k < 2; ++k) {
+    boot();
+    arm(BALBOT_MODE_BALANCE);
+    fake.torque_lost = 1;
+    if (modes[k] == 0u) fake_set_pitch_deg(50.0f);
+    else fake.imu_ok = false;
+    run_for(150000);
+    CHECK(!fake.wheels_on, "case %d: torque-off not re-sent", k);
+    CHECK(fake.wheel_goal[0] == 0 && fake.wheel_goal[1] == 0, "case %d: goals not zero", k);
+  }
+}
+
+static void a_refused_mode_command_does_not_feed_the_watchdog(void) {
+  boot();
+  arm(BALBOT_MODE_TELEOP);
+  fake_set_pitch_deg(50.0f);
+  run_for(3 * PERIOD);
+  fake_set_pitch_deg(10.0f);
+  for (int i = 0; i < 10; ++i) {
+    CHECK(!balbot_set_mode(BALBOT_MODE_TELEOP), "accepted at 10 deg");
+    run_for(100000);
+  }
+  CHECK(st->faults & BALBOT_FAULT_HOST_TIMEOUT, "refused commands fed the watchdog");
+}
+
 typedef struct {
   const char *name;
   void (*fn)(void);
@@ -436,6 +655,17 @@ static const test_t TESTS[] = {
     T(telemetry_goes_out_at_its_rate),
     T(a_full_usb_buffer_never_gets_a_partial_frame),
     T(host_frames_are_dispatched_and_answered),
+    T(reentering_track_never_chases_an_overdue_point),
+    T(a_stale_track_point_is_not_propagated),
+    T(a_resent_point_does_not_wipe_the_queue),
+    T(track_to_onboard_starts_from_the_due_point_not_the_furthest),
+    T(onboard_with_only_a_future_point_starts_from_here),
+    T(r2_over_r1_beyond_the_stability_limit_is_refused),
+    T(the_r2_over_r1_nack_tells_the_host_why),
+    T(a_nan_imu_reading_stops_the_wheels),
+    T(an_imu_dropout_is_latched_until_a_mode_command),
+    T(a_lost_torque_off_is_resent_and_goals_are_zeroed),
+    T(a_refused_mode_command_does_not_feed_the_watchdog),
 };
 
 int main(int argc, char **argv) {
