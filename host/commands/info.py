@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 from rich.console import Console
 from rich.table import Table
@@ -25,8 +26,19 @@ def add_port_arguments(p: argparse.ArgumentParser) -> None:
     """--port and --timeout, shared by the commands that talk to a robot."""
     p.add_argument("--port", default=None,
                    help="serial port or pyserial URL (default: the one OpenCR plugged in)")
-    p.add_argument("--timeout", type=float, default=2.0,
+    p.add_argument("--timeout", type=positive_float, default=2.0,
                    help="seconds to wait for the robot's answer (default 2)")
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (nan, inf, 0 and negatives are refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number, not {text}")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:

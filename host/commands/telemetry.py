@@ -15,7 +15,7 @@ from rich.live import Live
 from rich.table import Table
 
 from host import protocol as P
-from host.commands.info import add_port_arguments
+from host.commands.info import add_port_arguments, positive_float
 from host.link import LinkStats, Robot, default_port
 from host.telemetry_io import CsvRecorder
 
@@ -28,7 +28,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     add_port_arguments(p)
     p.add_argument("--record", type=Path, default=None, metavar="FILE.csv",
                    help="write every frame to this CSV (plot it with balbot plot)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
     p.add_argument("--frames", type=int, default=None, metavar="N",
                    help="stop after N frames")
@@ -39,10 +39,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     live_view = not args.quiet and console.is_terminal
-    recorder = CsvRecorder(args.record) if args.record else None
+    recorder = None
     frames, last = 0, None
     try:
         with Robot.connect(default_port(args.port), timeout=args.timeout) as robot:
+            # Only now: opening the recording truncates it, and a failed connect must not
+            # destroy an earlier one.
+            recorder = CsvRecorder(args.record) if args.record else None
             robot.on_log = lambda level, text: console.print(f"[dim]robot {level}:[/] {text}")
             live = Live(console=console, auto_refresh=False) if live_view else None
             shown = 0.0

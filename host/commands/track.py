@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -36,12 +37,12 @@ def run(args: argparse.Namespace) -> int:
     from host.link import Robot, default_port
     from host.track import ROBOT_QUEUE_POINTS, max_lookahead, track
 
-    if args.duration <= 0:
-        raise BalbotError("--duration must be positive")
+    if not (args.duration > 0 and math.isfinite(args.duration)):    # nan fails `> 0`
+        raise BalbotError("--duration must be a positive finite number of seconds")
     if not 1.0 <= args.rate <= 200.0:
         raise BalbotError("--rate must be within 1..200 points per second")
     longest = max_lookahead(args.rate)
-    if not 1.0 / args.rate <= args.lookahead <= longest:
+    if not 1.0 / args.rate <= args.lookahead <= longest:     # also refuses nan
         raise BalbotError(f"--lookahead must be within {1.0 / args.rate:g}..{longest:g} s at "
                           f"--rate {args.rate:g}: at least one point period, and no more "
                           f"points than the robot queues ({ROBOT_QUEUE_POINTS}); for a fast "
@@ -72,7 +73,10 @@ def run(args: argparse.Namespace) -> int:
     if res.stopped_early:
         print(f"stopped early: {res.stopped_early}", file=sys.stderr)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(m, indent=2) + "\n")
+        try:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(m, indent=2) + "\n")
+        except OSError as exc:
+            raise BalbotError(f"cannot write {args.json}: {exc.strerror or exc}") from None
         print(f"metrics: {args.json}", file=sys.stderr)
     return 1 if m["fell"] else 0

@@ -167,3 +167,51 @@ def test_live_view_shows_every_field_in_a_24_line_terminal() -> None:
     assert all(name in text for name in P.TelemetryMsg.FIELDS)
     assert "balance" in text and "tilt, overrun" in text and "2 lost" in text
     assert len(text.splitlines()) <= 20
+
+
+def test_a_failed_connect_keeps_an_earlier_recording(tmp_path: Path, capsys) -> None:
+    rec = tmp_path / "run.csv"
+    rec.write_text("seq,host_time\n1,2.0\n")
+    code, _, err = run(capsys, "telemetry", "--port", "/dev/ttyNOPE0", "--record", str(rec),
+                       "--quiet")
+    assert code == 2 and "no such port" in err
+    assert rec.read_text() == "seq,host_time\n1,2.0\n"
+
+
+@pytest.mark.parametrize("command", [["info"], ["param", "list"], ["telemetry"], ["track"],
+                                     ["teleop"]])
+@pytest.mark.parametrize("value", ["-1", "0", "nan", "inf"])
+def test_a_non_positive_or_non_finite_timeout_is_refused(capsys, command: list[str],
+                                                         value: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([*command, "--port", "/dev/null", "--timeout", value])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "--timeout" in err and "positive finite" in err
+    assert "Traceback" not in err
+
+
+def _recording(tmp_path: Path) -> Path:
+    rec = tmp_path / "run.csv"
+    with FakeRobot(telemetry_after_hello=5) as fr:
+        assert main(["telemetry", "--port", fr.port, "--frames", "5", "--record", str(rec),
+                     "--quiet"]) == 0
+    return rec
+
+
+def test_plot_of_a_recording_missing_columns_is_one_clear_line(tmp_path: Path,
+                                                              capsys) -> None:
+    path = tmp_path / "x.csv"
+    path.write_text("seq,host_time,lost_before,t_us\n1,0.0,0,20000\n")
+    code, _, err = run(capsys, "plot", str(path), "-o", str(tmp_path / "x.png"))
+    assert code == 2 and "no x, y, x_ref, y_ref, faults, mode columns" in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize("out, match", [("nodir/run.png", "no directory"),
+                                        ("run.xyz", "unknown image type '.xyz'")])
+def test_plot_to_a_bad_output_is_one_clear_line(tmp_path: Path, capsys, out: str,
+                                                match: str) -> None:
+    rec = _recording(tmp_path)
+    capsys.readouterr()
+    code, _, err = run(capsys, "plot", str(rec), "-o", str(tmp_path / out))
+    assert code == 2 and match in err and "Traceback" not in err
