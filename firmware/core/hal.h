@@ -16,7 +16,9 @@ extern "C" {
 uint64_t hal_time_us(void);
 
 /* IMU exactly as OpenCR's cIMU reports it: rpy[] in degrees (0 roll, 1 pitch, 2 yaw),
- * gyroData[] in raw LSB (16.4 LSB per deg/s). Returns false when the IMU is not ready. */
+ * gyroData[] in raw LSB (16.4 LSB per deg/s). Returns false when the IMU is not ready,
+ * including one that stopped delivering new samples (the core also treats non-finite
+ * angles as not ready). */
 typedef struct {
   float rpy_deg[3];
   int16_t gyro_raw[3];

@@ -1,11 +1,26 @@
 /* balbot OpenCR board layer (firmware/core/hal.h on the OpenCR 1.5.x Arduino core).
  *
  * IMU: the IMU library's cIMU, rpy[] in degrees (0 roll, 1 pitch), gyroData[] raw LSB.
+ * cIMU::bConnected is set once, in begin(), and never cleared: it says nothing about a
+ * sensor that stops later. cIMU::update() returns non-zero only when it computed a new
+ * sample (its time gate, 1/hz, passed); it reads the sensor without checking it answered.
+ * So hal_imu_read() reports not-ready when update() has produced no new sample for
+ * IMU_STALE_MS, or when the raw accelerometer and gyro words have not changed at all for
+ * IMU_FROZEN_SAMPLES samples (sensor noise makes that impossible for a live sensor).
  * Servos: DynamixelSDK on Serial3 (the port name is ignored on the OpenCR; openPort()
  * switches the bus power), Protocol 2.0 at BALBOT_DXL_BAUD. The loop uses the packet
- * handler's sync read / sync write primitives directly with static buffers: the SDK's
- * GroupSyncRead/GroupSyncWrite re-allocate their parameter buffers on every call, and a
- * servo that does not answer must cost one bus timeout, not one per remaining servo.
+ * handler's sync read / sync write primitives directly: the SDK's GroupSyncRead /
+ * GroupSyncWrite delete[]/new[] their parameter buffer whenever a parameter changes (every
+ * period here), and a servo that does not answer must cost one bus timeout, not one per
+ * remaining servo. Not heap-free, though: Protocol2PacketHandler::readRx malloc()s and
+ * free()s its receive buffer on every call (once per servo per group read); only the
+ * parameter buffers here are on the stack.
+ * Bus timeout of a silent servo: syncReadTx sets the port handler's packet timeout to
+ * (11 + READ_LEN) * 4 bytes * 10 bit times + 2 * LATENCY_TIMER + 2 ms, counted in millis().
+ * LATENCY_TIMER is 4 ms in the ROBOTIS copies checked (OpenCR libraries/DynamixelSDK and
+ * DynamixelSDK c++/src port_handler_arduino.cpp): ~11 ms at 1 Mbit/s; a port handler with
+ * 16 ms (seen in other copies of that file) makes it ~35 ms. Check the installed SDK; the
+ * core's read back-off (balbot.c read_motors) keeps the loop rate either way.
  * Host: USB CDC `Serial`; writes only what fits the TX buffer (the core checks
  * hal_serial_tx_free() first), because a full buffer makes Serial.write busy-wait. */
 #include <Arduino.h>
@@ -37,6 +52,10 @@ const uint16_t READ_LEN = 8;
 const uint8_t MODE_VELOCITY = 1;
 const uint8_t MODE_POSITION = 3;
 
+/* IMU freshness (see the top of this file). update() computes at 2 * control rate. */
+const uint32_t IMU_STALE_MS = 20;        /* four control periods at 200 Hz */
+const uint32_t IMU_FROZEN_SAMPLES = 40;  /* 100 ms of bit-identical raw samples */
+
 const uint8_t IDS[HAL_NUM_MOTORS] = {BALBOT_DXL_ID_WHEEL_L, BALBOT_DXL_ID_WHEEL_R,
                                      BALBOT_DXL_ID_KNEE_L, BALBOT_DXL_ID_KNEE_R};
 
@@ -44,6 +63,11 @@ cIMU imu;
 dynamixel::PortHandler *port = 0;
 dynamixel::PacketHandler *packet = 0;
 bool bus_ok = false;
+
+bool imu_seen = false;        /* update() has produced a sample since boot */
+uint32_t imu_fresh_ms = 0;    /* millis() of the last new sample */
+uint32_t imu_same = 0;        /* consecutive new samples with unchanged raw words */
+int16_t imu_raw_prev[6];
 
 void put32(uint8_t *b, int32_t v) {
   const uint32_t u = (uint32_t)v;
@@ -90,7 +114,22 @@ void balbot_opencr_setup(void) {
   }
 }
 
-void balbot_opencr_update(void) { imu.update(); }
+void balbot_opencr_update(void) {
+  if (imu.update() == 0) return; /* no new sample this call */
+  imu_seen = true;
+  imu_fresh_ms = millis();
+  int16_t raw[6];
+  for (int i = 0; i < 3; ++i) {
+    raw[i] = imu.accRaw[i];
+    raw[3 + i] = imu.gyroRaw[i];
+  }
+  if (memcmp(raw, imu_raw_prev, sizeof raw) == 0) {
+    if (imu_same < IMU_FROZEN_SAMPLES) imu_same++;
+  } else {
+    imu_same = 0;
+    memcpy(imu_raw_prev, raw, sizeof raw);
+  }
+}
 
 uint64_t hal_time_us(void) {
   /* micros() wraps every 71.6 min; extend it (called every loop, far more often). */
@@ -103,7 +142,9 @@ uint64_t hal_time_us(void) {
 }
 
 bool hal_imu_read(hal_imu_t *out) {
-  if (!imu.bConnected) return false;
+  if (!imu.bConnected || !imu_seen) return false;
+  if ((uint32_t)(millis() - imu_fresh_ms) > IMU_STALE_MS) return false; /* stalled */
+  if (imu_same >= IMU_FROZEN_SAMPLES) return false;                      /* frozen */
   for (int i = 0; i < 3; ++i) {
     out->rpy_deg[i] = imu.rpy[i];
     out->gyro_raw[i] = imu.gyroData[i];

@@ -17,7 +17,7 @@ int USBSerial::read(void) { return -1; }
 size_t USBSerial::write(const uint8_t *, size_t size) { return size; }
 USBSerial::operator bool() { return false; }
 USBSerial Serial;
-cIMU::cIMU() : rpy(), gyroData(), bConnected(false) {}
+cIMU::cIMU() : rpy(), gyroData(), gyroRaw(), accRaw(), bConnected(false) {}
 uint8_t cIMU::begin(uint32_t) { return 0; }
 uint16_t cIMU::update(uint32_t) { return 0; }
 dynamixel::PortHandler *dynamixel::PortHandler::getPortHandler(const char *) { return 0; }
