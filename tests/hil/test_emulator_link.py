@@ -54,6 +54,18 @@ def test_out_of_range_parameter_is_nacked_and_left_unchanged(session) -> None:
     assert ok.value == pytest.approx(4.0)
 
 
+def test_an_unstable_r2_over_r1_is_refused_with_the_firmwares_reason(session) -> None:
+    s: Session = session()
+    robot = s.connect()
+    r1 = s.call(robot.param_get, "r1")
+    r2 = s.call(robot.param_get, "r2")
+    bad = 9.0 * r1.value                 # inside r2's [min, max], far past r2/r1 ~ 2.3
+    assert r2.min <= bad <= r2.max
+    with pytest.raises(ParamError, match=r"unstable: need r2<\d\.\d{3}\*r1"):
+        s.call(robot.param_set, "r2", bad)
+    assert s.call(robot.param_get, "r2").value == r2.value
+
+
 def _write_raw(s: Session, data: bytes) -> None:
     assert s.robot is not None
     s.robot._write(data)
