@@ -27,8 +27,9 @@ from codegen.robot import load as load_robot
 from hil import metrics as metrics_mod
 from host import protocol as P
 from host.errors import NoAnswerError
+from host.link import CommandRefused
 
-__all__ = ["RobotClock", "Pacer", "TrackResult", "track", "max_lookahead",
+__all__ = ["RobotClock", "Pacer", "TrackResult", "track", "from_pose", "max_lookahead",
            "ROBOT_QUEUE_POINTS"]
 
 _U32 = 1 << 32
@@ -117,7 +118,9 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
           timeout: float = 2.0, fall_deg: float = 45.0,
           progress: Callable[[float, dict[str, Any]], None] | None = None) -> TrackResult:
     """Follow ``traj`` (``.at(t) -> (x, y, theta, v, w)``) for ``duration`` s of robot time;
-    always ends in mode balance. Metrics come from the frames sent while in mode track."""
+    always ends in mode balance (idle when a fallen robot refuses balance). The trajectory
+    is moved to start at the robot's pose (see :func:`from_pose`). Metrics come from the
+    frames sent while in mode track."""
     if duration <= 0 or rate_hz <= 0 or not 1.0 / rate_hz <= lookahead <= max_lookahead(rate_hz):
         raise ValueError(f"need duration > 0 and lookahead within {1.0 / rate_hz:g}.."
                          f"{max_lookahead(rate_hz):g} s at {rate_hz:g} points/s")
@@ -126,10 +129,14 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
     now_ms = clock.update(batch[-1]["t_ms"])
     if batch[-1]["mode"] == P.Mode.IDLE:
         robot.set_mode("balance", controller=controller)
+    # The robot's odometry pose persists between runs: the trajectory starts where the
+    # robot is, not at the origin (a reference metres away makes it lunge and fall).
+    start = (batch[-1]["x"], batch[-1]["y"], batch[-1]["theta"])
     # The first point must fall within the first batch: a robot in mode track with no
     # point ahead of it is starved.
     lead = min(lead, lookahead)
-    pacer = Pacer(traj.at, now_ms + round(1000 * lead), duration, rate_hz, lookahead)
+    pacer = Pacer(from_pose(traj.at, start), now_ms + round(1000 * lead), duration, rate_hz,
+                  lookahead)
     log: list[dict[str, Any]] = []
     starved = 0
     why = ""
@@ -168,7 +175,10 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
     except BaseException:
         _stop(robot, controller, quiet=True)   # the original error is the one to see
         raise
-    _stop(robot, controller)
+    # A fallen robot refuses mode balance (not upright): then it is switched off, and the
+    # run still ends with its metrics (fell = true).
+    if _stop(robot, controller, quiet=why.startswith("fell")) == "idle":
+        why += "; mode balance refused, torque off (mode idle)"
     if not log:
         raise NoAnswerError("the robot never reported mode track within the run")
     m = metrics_mod.compute(*(np.array([r[k] for r in log]) for k in (
@@ -190,10 +200,39 @@ def _batch(robot: Any, timeout: float) -> list[dict[str, Any]]:
     return batch
 
 
-def _stop(robot: Any, controller: str, quiet: bool = False) -> None:
-    """Back to balancing in place (the robot stops where it is)."""
+def from_pose(at: Callable[[float], tuple[float, float, float, float, float]],
+              pose: tuple[float, float, float]
+              ) -> Callable[[float], tuple[float, float, float, float, float]]:
+    """``at`` (a trajectory starting at the origin, heading +x) moved to start at ``pose``
+    (x0, y0, theta0): rotated by theta0 and shifted; v and w are unchanged."""
+    x0, y0, th0 = (float(p) for p in pose)
+    c, s = math.cos(th0), math.sin(th0)
+
+    def moved(t: float) -> tuple[float, float, float, float, float]:
+        xr, yr, thr, v, w = at(t)
+        return x0 + c * xr - s * yr, y0 + s * xr + c * yr, th0 + thr, v, w
+
+    return moved
+
+
+def _stop(robot: Any, controller: str, quiet: bool = False) -> str:
+    """Back to balancing in place (the robot stops where it is); the mode it ended in.
+
+    A robot that refuses balance (fallen: not upright, or a latched fault) is switched to
+    idle (torque off) instead; a refusal is never raised. Other errors (no answer, port
+    lost) are raised unless ``quiet``."""
     try:
         robot.set_mode("balance", controller=controller)
+        return "balance"
+    except CommandRefused:
+        pass
     except Exception:
         if not quiet:
             raise
+    try:
+        robot.set_mode("idle", controller=controller)
+        return "idle"
+    except Exception:
+        if not quiet:
+            raise
+    return ""

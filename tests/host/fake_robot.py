@@ -32,6 +32,9 @@ class FakeRobot:
         self.params = [[t.name, t.value, t.min, t.max]
                        for t in robot_description.load().tunables()]
         self.mode = 0
+        #: Reporting a tilt (fallen): like the firmware (balbot_set_mode), every mode but
+        #: idle is refused until the robot is upright again.
+        self.tilted = False
         self.received: list[Any] = []
         self.seq = 0
         self._sent = 0
@@ -137,6 +140,9 @@ class FakeRobot:
             if m.mode > 4:
                 self.send(P.NackMsg(msg_id=m.ID, seq=frame.seq, code=P.NackCode.BAD_MODE,
                                     reason="no such mode"))
+            elif m.mode != 0 and self.tilted:
+                self.send(P.NackMsg(msg_id=m.ID, seq=frame.seq, code=P.NackCode.REFUSED,
+                                    reason="not upright"))
             elif m.mode == 3 and self.mode == 0:
                 self.send(P.NackMsg(msg_id=m.ID, seq=frame.seq, code=P.NackCode.REFUSED,
                                     reason="balance first"))

@@ -16,7 +16,7 @@ from host import protocol as P
 from host.cli import main
 from host.errors import NoAnswerError
 from host.link import Robot
-from host.track import Pacer, RobotClock, track
+from host.track import Pacer, RobotClock, from_pose, track
 from tests.host.fake_robot import FakeRobot
 
 
@@ -90,9 +90,14 @@ class ClockedRobot(FakeRobot):
 
     def __init__(self, *, start_us: int = 4_294_000_000, y_offset: float = 0.05,
                  pitch: float = 0.02, fall_at: float | None = None, tick: bool = True,
-                 guard: float = 3.0) -> None:
+                 guard: float = 3.0, pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+                 ) -> None:
         super().__init__()
         self.t_us = start_us            # close to the u32 wrap: the host must unwrap
+        # The odometry pose: follows the reference (plus y_offset) in mode track, held
+        # otherwise, so it persists from one run to the next like the firmware's.
+        self.pose = tuple(pose)
+        self._run_from = 0
         self.y_offset, self.pitch, self.fall_at, self.tick = y_offset, pitch, fall_at, tick
         self.guard = guard
         self.points: list[tuple[int, float, float, float]] = []
@@ -110,7 +115,11 @@ class ClockedRobot(FakeRobot):
         super().__exit__(*exc)
 
     def _answer(self, frame: P.Frame) -> None:
+        before = self.mode
         super()._answer(frame)
+        if before == P.Mode.TRACK and self.mode != P.Mode.TRACK:
+            with self._cv:      # a later run follows only its own points
+                self._run_from = len(self.points)
         if frame.name == "hello" and self.tick and not self._ticker.is_alive():
             self._ticker.start()
         elif frame.name == "traj_point":
@@ -141,20 +150,30 @@ class ClockedRobot(FakeRobot):
                 if self.mode == P.Mode.TRACK:
                     self.track_since = self.track_since or now
                     self.coverage.append((now, self._newest()))
-                past = [p for p in self.points if p[0] <= now] or self.points[:1] or [
-                    (0, 0.0, 0.0, 0.0)]
-                _, xr, yr, thr = past[-1]
+                    past = [p for p in self.points[self._run_from:] if p[0] <= now]
+                    if past:
+                        _, xr, yr, thr = past[-1]
+                        self.pose = (xr, yr + self.y_offset, thr)
+                    else:
+                        xr, yr, thr = self.pose
+                else:
+                    xr, yr, thr = self.pose
             falling = (self.fall_at is not None and self.track_since is not None
                        and now - self.track_since >= 1000 * self.fall_at)
+            self.tilted = self.tilted or falling
+            x, y, theta = self.pose
             self.send(P.TelemetryMsg(
                 t_us=self.t_us % 2**32, t_ms=(self.t_us // 1000) % 2**32, mode=self.mode,
-                faults=P.Fault.TILT if falling else 0,
-                pitch=0.9 if falling else self.pitch, roll=0.01, x=xr, y=yr + self.y_offset,
-                theta=thr, x_ref=xr, y_ref=yr, theta_ref=thr, v=0.25, battery_mv=12000))
+                faults=P.Fault.TILT if self.tilted else 0,
+                pitch=0.9 if self.tilted else self.pitch, roll=0.01, x=x, y=y, theta=theta,
+                x_ref=xr, y_ref=yr, theta_ref=thr, v=0.25, battery_mv=12000))
 
 
 def modes_sent(fake: FakeRobot) -> list[int]:
-    return [m.mode for m in fake.received if isinstance(m, P.ModeMsg)]
+    """Modes requested, consecutive repeats merged: an unanswered request is resent every
+    0.25 s of wall time, so how often one goes out depends on this machine's speed."""
+    modes = [m.mode for m in fake.received if isinstance(m, P.ModeMsg)]
+    return [m for i, m in enumerate(modes) if i == 0 or modes[i - 1] != m]
 
 
 def test_track_streams_ahead_of_robot_time_and_computes_the_sim_metrics() -> None:
@@ -202,7 +221,56 @@ def test_a_fall_ends_the_run_early_in_mode_balance(tmp_path) -> None:
     m = json.loads(out.read_text())
     assert m["fell"] is True and m["max_pitch_deg"] == pytest.approx(math.degrees(0.9), 1e-5)
     assert m["samples"] < 100
-    assert modes_sent(fake)[-1] == P.Mode.BALANCE
+    # the fallen robot refuses balance (not upright): the host switches it off instead
+    assert modes_sent(fake)[-2:] == [P.Mode.BALANCE, P.Mode.IDLE]
+    assert fake.mode == P.Mode.IDLE
+
+
+def test_a_second_run_starts_where_the_first_one_left_the_robot() -> None:
+    x0, y0, th0 = 1.0, 0.5, math.pi / 2
+    with ClockedRobot(pose=(x0, y0, th0), y_offset=0.0) as fake, \
+            Robot.connect(fake.port, timeout=2.0) as robot:
+        first = track(robot, Line(), duration=1.0, timeout=5.0)
+        n_first = len(fake.points)
+        end = fake.pose
+        second = track(robot, Line(), duration=1.0, timeout=5.0)
+    assert modes_sent(fake) == [P.Mode.BALANCE, P.Mode.TRACK, P.Mode.BALANCE, P.Mode.TRACK,
+                                P.Mode.BALANCE]
+    # Line runs along +x from the origin; heading pi/2 turns it to +y from (x0, y0)
+    t_ms0, x, y, theta = fake.points[0]
+    assert (x, y, theta) == pytest.approx((x0, y0, th0), abs=1e-6)
+    for t_ms, x, y, theta in fake.points[:n_first]:
+        d = 0.25 * (t_ms - t_ms0) / 1000
+        assert (x, y, theta) == pytest.approx((x0, y0 + d, th0), abs=1e-4)
+    assert end[1] == pytest.approx(y0 + 0.25, abs=0.03)
+    _, x, y, theta = fake.points[n_first]          # the second run starts from there
+    assert (x, y, theta) == pytest.approx(end, abs=1e-6)
+    for res in (first, second):
+        assert res.stopped_early == "" and res.metrics["fell"] is False
+        assert res.metrics["final_position_error_m"] == pytest.approx(0.0, abs=1e-4)
+
+
+def test_from_pose_rotates_and_shifts_but_keeps_the_speeds() -> None:
+    at = from_pose(lambda t: (1.0, 2.0, 0.3, 0.25, 0.5), (10.0, 20.0, math.pi / 2))
+    assert at(0.0) == pytest.approx((10.0 - 2.0, 20.0 + 1.0, math.pi / 2 + 0.3, 0.25, 0.5))
+
+
+@pytest.mark.parametrize("duration", ["nan", "-1", "0", "inf"])
+def test_track_rejects_a_bad_duration(capsys: Any, duration: str) -> None:
+    assert main(["track", "--port", "/dev/null", "--duration", duration]) == 2
+    err = capsys.readouterr().err
+    assert "--duration must be a positive finite" in err and "Traceback" not in err
+
+
+def test_an_unwritable_json_path_is_one_clear_line(tmp_path: Any, capsys: Any) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    with ClockedRobot() as fake:
+        code = main(["track", "--port", fake.port, "--trajectory", "line",
+                     "--duration", "0.5", "--json", str(blocker / "m.json")])
+    err = capsys.readouterr().err
+    assert code == 2 and f"cannot write {blocker / 'm.json'}" in err
+    assert "Traceback" not in err
 
 
 def test_a_silent_robot_is_reported() -> None:
