@@ -493,8 +493,16 @@ class Robot:
                 self._last_rx_seq = frame.seq
                 if frame.name == "telemetry":
                     if len(self._telemetry) >= TELEMETRY_QUEUE:
-                        self._telemetry.popleft()
+                        # The oldest queued frame goes; the one delivered after it counts
+                        # it (and what was lost before it) as missing, so a recording
+                        # shows the hole.
+                        dropped = self._telemetry.popleft()
                         self._stats.telemetry_overflow += 1
+                        carry = dropped["lost_before"] + 1
+                        if self._telemetry:
+                            self._telemetry[0]["lost_before"] += carry
+                        else:
+                            lost += carry
                     tel = P.to_dict(frame.msg)
                     tel["seq"], tel["host_time"], tel["lost_before"] = frame.seq, now, lost
                     self._telemetry.append(tel)

@@ -155,7 +155,9 @@ def test_a_lost_reply_is_recovered_by_resending(robot: Robot, fake: FakeRobot) -
     robot.set_mode("balance")
     fake.drop_replies = 2
     assert robot.param_get("k_alpha").name == "k_alpha"
-    assert sum(isinstance(m, P.ParamGetMsg) for m in fake.received) == 3
+    # two requests went unanswered; more resends are fine (the 0.25 s retry is wall time)
+    assert sum(isinstance(m, P.ParamGetMsg) for m in fake.received) >= 3
+    assert fake.drop_replies == 0
 
 
 def test_fire_and_forget_commands_reach_the_robot(robot: Robot, fake: FakeRobot) -> None:
@@ -178,6 +180,18 @@ def test_telemetry_arrives_in_order_with_seq_and_gaps_are_counted() -> None:
         # 13 frames sent (hello_reply + 12), every 4th one skipped a seq number.
         assert r.stats.seq_gaps == 13 // 4
         assert r.read_telemetry(timeout=0.05) is None
+
+
+def test_frames_dropped_by_a_full_host_queue_count_as_lost(monkeypatch, robot: Robot,
+                                                          fake: FakeRobot) -> None:
+    monkeypatch.setattr(link, "TELEMETRY_QUEUE", 4)
+    fake.send_telemetry(10)
+    fake.send(P.AckMsg(msg_id=0, seq=0))     # a marker: once it is seen, all 10 have arrived
+    assert robot._wait_reply(lambda f: f.name == "ack", 2.0) is not None
+    got = [robot.read_telemetry(timeout=0) for _ in range(4)]
+    assert [t["t_us"] for t in got] == [i * 20000 for i in range(6, 10)]
+    assert robot.stats.telemetry_overflow == 6
+    assert [t["lost_before"] for t in got] == [6, 0, 0, 0]
 
 
 def test_latest_telemetry_skips_to_the_newest_frame(robot: Robot, fake: FakeRobot) -> None:
