@@ -226,6 +226,8 @@ def test_teleop_command_drives_the_fake_robot_from_stdin_lines(monkeypatch, caps
             time.sleep(0.01)
     sent = [m for m in fake.received if isinstance(m, (P.SetpointMsg, P.ModeMsg))]
     modes = [m.mode for m in sent if isinstance(m, P.ModeMsg)]
+    # consecutive repeats merged: an unanswered request is resent every 0.25 s wall time
+    modes = [m for i, m in enumerate(modes) if i == 0 or modes[i - 1] != m]
     assert modes == [P.Mode.BALANCE, P.Mode.TELEOP, P.Mode.BALANCE]   # idle: balance first
     setpoints = [(round(m.v, 3), round(m.w, 3), round(m.knee_height, 4))
                  for m in sent if isinstance(m, P.SetpointMsg)]
