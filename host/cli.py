@@ -4,8 +4,12 @@ with ``add_parser(subparsers)`` that sets ``func(args) -> int``."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
+from collections.abc import Iterator
+from typing import Any
 
 from host.errors import BalbotError
 
@@ -26,16 +30,49 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: Signals that end a command the way Ctrl-C does (KeyboardInterrupt), so its cleanup runs:
+#: teleop stops the robot, a recording is flushed, the terminal leaves cbreak mode.
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP")
+                     if hasattr(signal, name))
+
+
+@contextlib.contextmanager
+def _signals_as_interrupt(caught: list[int]) -> Iterator[None]:
+    """While inside: the first of STOP_SIGNALS raises KeyboardInterrupt (its number goes to
+    ``caught``); later ones are ignored so they cannot break the cleanup (a supervisor's
+    SIGKILL still ends a cleanup that hangs). The previous handlers are restored after."""
+    def handler(signum: int, frame: object) -> None:
+        if caught:
+            return
+        caught.append(signum)
+        raise KeyboardInterrupt
+
+    previous: dict[int, Any] = {}
+    try:
+        for sig in STOP_SIGNALS:
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:          # not the main thread: signals are not ours to take
+        pass
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    caught: list[int] = []
     try:
-        return int(args.func(args) or 0)
+        with _signals_as_interrupt(caught):
+            code = int(args.func(args) or 0)
     except BalbotError as exc:
         print(f"balbot {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
+        return 128 + (caught[0] if caught else signal.SIGINT)
+    return 128 + caught[0] if caught else code
 
 
 if __name__ == "__main__":
