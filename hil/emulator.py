@@ -93,6 +93,10 @@ class Emulator:
         self.server: socket.socket | None = None
         self.clients: list[_Client] = []
         self.running = False
+        # Set by stop() (a signal handler, another thread) and the truth socket's quit;
+        # kept apart from ``running`` so a stop that comes before serve() starts is not
+        # lost when serve() sets ``running``.
+        self.stop_requested = False
         self.paused = opts.paused
         self.speed = opts.speed
         self.host_tx_dropped = 0
@@ -138,6 +142,8 @@ class Emulator:
                 f"truth: {self.sock_path}"]
 
     def stop(self, *_: object) -> None:
+        """End serve() (also when called before it starts); a signal handler."""
+        self.stop_requested = True
         self.running = False
 
     # the Dynamixel bridge -----------------------------------------------------------------
@@ -185,12 +191,13 @@ class Emulator:
         return int(min(10_000, max(1_000, self.speed * 1_000)))
 
     def serve(self) -> None:
-        """Run until stop(), a signal or opts.duration_s."""
-        self.running = True
+        """Run until stop() (even one made before this call), a signal or
+        opts.duration_s."""
+        self.running = not self.stop_requested
         self._rebase()
         q = self.opts.poll_us
         end_us = None if self.opts.duration_s is None else int(self.opts.duration_s * 1e6)
-        while self.running:
+        while self.running and not self.stop_requested:
             target = self._target_us()
             t = self.world.t_us
             if end_us is not None:
@@ -381,7 +388,7 @@ class Emulator:
                         **{f"dxl_{k}": v for k, v in vars(self.bus.stats).items()},
                         "dxl_line_baud": self.bus.line_baud()}
             if cmd == "quit":
-                self.running = False
+                self.stop()
                 return {"ok": True}
         except (FaultError, ValueError, KeyError) as exc:
             return {"ok": False, "error": str(exc)}
