@@ -16,10 +16,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
+from codegen.robot import load as load_robot
 from hil.truth import EmulatorProcess, TruthClient
 from host.link import Robot
 
 T = TypeVar("T")
+
+#: Robot time between telemetry frames (robot.toml telemetry_rate_hz, its default).
+TELEMETRY_PERIOD_US = 1e6 / float(load_robot()["telemetry_rate_hz"])
 
 __all__ = ["Session", "deg"]
 
@@ -109,13 +113,26 @@ class Session:
         self.robot = self.call(Robot.connect, self.emu.port, timeout=5.0)
         return self.robot
 
-    def drain(self, settle_s: float = 0.05) -> list[dict[str, Any]]:
-        """Collect the telemetry the host has received (waits ``settle_s`` wall for frames
-        still in the pty)."""
+    def drain(self, until_us: int | None = None,
+              guard_s: float = 10.0) -> list[dict[str, Any]]:
+        """Collect the telemetry the host has received, first waiting for the frame of
+        robot time ``until_us`` (default: the newest the robot has sent by now, i.e. within
+        1.5 telemetry periods of the present) to arrive. The wait is for a robot time, not
+        a wall time; ``guard_s`` (wall) only ends it when that frame never comes (a
+        dropped link, a lost last frame): then what did arrive is returned."""
         assert self.robot is not None
-        time.sleep(settle_s)
-        while (tel := self.robot.read_telemetry(timeout=0.0)) is not None:
-            self.telemetry.append(tel)
+        if until_us is None:
+            until_us = self.t_us - int(1.5 * TELEMETRY_PERIOD_US)
+        deadline = time.monotonic() + guard_s
+        newest = max((t["t_us"] for t in self.telemetry), default=-1)
+        while True:
+            left = deadline - time.monotonic()
+            tel = self.robot.read_telemetry(timeout=max(0.0, min(left, 0.05)))
+            if tel is not None:
+                self.telemetry.append(tel)
+                newest = max(newest, tel["t_us"])
+            elif newest >= until_us or left <= 0:
+                break
         return self.telemetry
 
     def records(self) -> list[dict[str, Any]]:
