@@ -114,3 +114,26 @@ def test_knee_levelling_keeps_the_body_level_over_a_3cm_step_under_one_wheel(ses
     # the left leg shortened (or the right lengthened) by about the step height
     assert abs(knees["knee_l"] - knees["knee_r"]) > 0.1
     assert max(abs(r["pitch"]) for r in recs) < math.radians(10)
+
+
+def test_a_fall_during_balbot_track_ends_with_metrics_and_the_robot_switched_off(
+        emu_lib: Path, tmp_path: Path) -> None:
+    """The real firmware refuses mode balance to a fallen robot: the run still ends with
+    its metrics (fell, exit 1, --json written) and the robot in idle (torque off)."""
+    from hil.truth import EmulatorProcess
+
+    out = tmp_path / "fall.json"
+    with EmulatorProcess(speed="2", seed=1, lib=emu_lib,
+                         faults=["push:force=80,duration=0.15,at=2.5"]) as emu:
+        r = subprocess.run([sys.executable, "-m", "host.cli", "track", "--port", emu.port,
+                            "--trajectory", "line", "--duration", "6", "--rate", "20",
+                            "--lookahead", "0.6", "--json", str(out)], capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 1, r.stderr
+        assert "Traceback" not in r.stderr and "error" not in r.stderr, r.stderr
+        assert "stopped early: fell" in r.stderr and "mode idle" in r.stderr, r.stderr
+        m = json.loads(out.read_text())
+        assert m["fell"] is True and json.loads(r.stdout) == m
+        assert emu.truth is not None
+        end = emu.truth.snapshot()
+        assert abs(end["pitch"]) > math.radians(30)
