@@ -21,6 +21,10 @@
 #define TRACK_RING ((unsigned)BALBOT_TRACK_QUEUE_POINTS) /* future points kept (host streams ahead) */
 #define MOTOR_BACKOFF_MIN 8u     /* steps without a read after a failed group read... */
 #define MOTOR_BACKOFF_MAX 200u   /* ...doubling up to 1 s at 200 Hz */
+/* One lost or corrupt status packet must not drop a balancing robot: the first failed
+ * group read in a row only skips that period (the servos hold their last goals); the next
+ * consecutive failure is a motor fault. A hardware error is never tolerated. */
+#define MOTOR_MISSES_TOLERATED 1u
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
 #define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
@@ -52,7 +56,7 @@ static struct {
   /* safety */
   bool tilt_latched, motor_latched, imu_latched;
   bool imu_bad;                /* the last IMU read failed or was not finite */
-  unsigned motor_skip, motor_backoff;
+  unsigned motor_skip, motor_backoff, motor_misses;
   hal_motors_t motors;         /* last good group read */
   uint64_t overrun_until_us;
   float battery_filt;
@@ -240,14 +244,16 @@ const balbot_status_t *balbot_status(void) { return &g.st; }
 
 /* ---- sensing ----------------------------------------------------------------------- */
 
-static bool read_motors(void) {
+typedef enum { MOTORS_OK, MOTORS_MISSED, MOTORS_FAILED } motors_read_t;
+
+static motors_read_t read_motors(void) {
   /* A silent servo makes every group read wait for the bus timeout (several control
    * periods: ~11 ms or ~35 ms at 1 Mbit/s depending on the DynamixelSDK port handler's
    * LATENCY_TIMER, see hal_opencr.cpp): after a failure read only every motor_backoff steps (doubling, capped), so
    * the loop keeps its rate and keeps the wheels stopped meanwhile. */
   if (g.motor_skip > 0) {
     g.motor_skip--;
-    return false;
+    return MOTORS_FAILED;
   }
   hal_motors_t m;
   memset(&m, 0, sizeof m);
@@ -255,17 +261,23 @@ static bool read_motors(void) {
   bool hw_err = false;
   for (int i = 0; i < HAL_NUM_MOTORS; ++i)
     if ((m.ok_mask >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
+  if (!answered && !hw_err && g.motor_misses < MOTOR_MISSES_TOLERATED &&
+      !(g.st.faults & BALBOT_FAULT_MOTOR_MISSING)) {
+    g.motor_misses++;
+    return MOTORS_MISSED;
+  }
   set_fault(BALBOT_FAULT_MOTOR_MISSING, !answered);
   set_fault(BALBOT_FAULT_MOTOR_ERROR, hw_err);
   if (!answered) {
     g.motor_skip = g.motor_backoff;
     g.motor_backoff = g.motor_backoff >= MOTOR_BACKOFF_MAX / 2u ? MOTOR_BACKOFF_MAX
                                                                  : g.motor_backoff * 2u;
-    return false;
+    return MOTORS_FAILED;
   }
   g.motor_backoff = MOTOR_BACKOFF_MIN;
+  g.motor_misses = 0;
   g.motors = m;
-  return !hw_err;
+  return hw_err ? MOTORS_FAILED : MOTORS_OK;
 }
 
 static void update_battery(void) {
@@ -394,7 +406,14 @@ static void control_step(uint64_t now) {
    * (and the upright check), never just the IMU coming back. */
   if (!imu_ok && st->mode != BALBOT_MODE_IDLE) g.imu_latched = true;
   set_fault(BALBOT_FAULT_IMU, !imu_ok || g.imu_latched);
-  const bool motors_ok = read_motors();
+  const motors_read_t motors = read_motors();
+  if (motors == MOTORS_MISSED && imu_ok) {
+    /* A tolerated miss: no fresh encoders, so no control step; the servos keep the last
+     * goals for one period and the next good read's tick difference covers both. */
+    update_battery();
+    return;
+  }
+  const bool motors_ok = motors == MOTORS_OK;
   if (!motors_ok) g.motor_latched = true; /* safe stop until a host mode command re-arms */
   update_battery();
   if (!imu_ok || !motors_ok) {

@@ -143,6 +143,27 @@ static void a_silent_servo_stops_safely_without_stalling_the_loop(void) {
   CHECK(fake.wheels_on, "wheels not back on");
 }
 
+static void one_lost_status_packet_does_not_drop_the_robot(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  const uint32_t reads0 = fake.motor_reads;
+  fake.motors.ok_mask = 0x07u; /* one group read comes back incomplete... */
+  while (fake.motor_reads == reads0) run_for(PERIOD / 5);
+  fake.motors.ok_mask = 0x0Fu; /* ...the next one is fine again */
+  run_for(4 * PERIOD);
+  CHECK(!(st->faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR)),
+        "one lost packet raised a motor fault (faults 0x%x)", (unsigned)st->faults);
+  CHECK(fake.wheels_on, "one lost packet turned the wheels off");
+  CHECK(st->mode == BALBOT_MODE_BALANCE, "one lost packet left mode balance");
+  /* two in a row are a fault */
+  const uint32_t reads1 = fake.motor_reads;
+  fake.motors.ok_mask = 0x07u;
+  while (fake.motor_reads < reads1 + 2u) run_for(PERIOD / 5);
+  run_for(PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "two failed reads in a row: no fault");
+  CHECK(!fake.wheels_on, "two failed reads in a row: wheels still on");
+}
+
 static void a_servo_hardware_error_stops_safely(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
@@ -637,6 +658,7 @@ static const test_t TESTS[] = {
     T(host_silence_stops_and_balances_in_place),
     T(heartbeats_keep_the_host_alive),
     T(a_silent_servo_stops_safely_without_stalling_the_loop),
+    T(one_lost_status_packet_does_not_drop_the_robot),
     T(a_servo_hardware_error_stops_safely),
     T(an_imu_failure_turns_the_wheels_off),
     T(overruns_are_counted_and_flagged),
