@@ -22,7 +22,7 @@ from codegen.robot import Robot
 from codegen.units import LegGeometry, Units
 
 __all__ = ["build_blocks", "lqr_gains", "default_params", "STATE", "TELEMETRY", "SENSORS", "CMD",
-           "REF", "GOAL"]
+           "REF", "GOAL", "GAIN_SECTIONS"]
 
 # Layout of control_step's vectors (names in order; the firmware gets them as #defines).
 SENSORS = ["roll_deg", "pitch_deg", "gyro_x_raw", "gyro_y_raw", "gyro_z_raw",
@@ -36,6 +36,13 @@ TELEMETRY = ["pitch", "pitch_rate", "roll", "roll_rate", "v", "yaw_rate", "x", "
              "x_ref", "y_ref", "theta_ref", "v_ref", "w_ref", "e1", "e2", "e3",
              "c_theta", "c_y", "knee_l", "knee_r", "s1", "s_eta", "lyap"]
 GOAL = ["wheel_goal_l", "wheel_goal_r", "knee_goal_l", "knee_goal_r"]
+# [gains.*] section -> the block whose `gains` input takes that slice of the parameter table.
+GAIN_SECTIONS = {
+    "gains.balance": "balance_smc",
+    "gains.yaw": "yaw_smc",
+    "gains.motion": "motion_command",
+    "gains.knee": "knee_level",
+}
 
 
 def sat(x: ca.SX) -> ca.SX:

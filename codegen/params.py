@@ -15,18 +15,13 @@ from typing import Any
 
 import casadi as ca
 
+from codegen.controllers import GAIN_SECTIONS
 from codegen.model import reduced_model
 from codegen.robot import Robot
+from codegen.units import Units
 
-__all__ = ["firmware_config", "GAIN_SECTIONS", "ConfigError"]
+__all__ = ["firmware_config", "ConfigError"]
 
-# [gains.*] section -> block whose `gains` input takes that slice of the parameter table.
-GAIN_SECTIONS = {
-    "gains.balance": "balance_smc",
-    "gains.yaw": "yaw_smc",
-    "gains.motion": "motion_command",
-    "gains.knee": "knee_level",
-}
 
 # Safety margin on the balance SMC's r2/r1 (eq. 31): c_theta's denominator r1*B4 + r2*B2 of
 # the reduced model (B4 < 0 < B2) crosses zero at r2/r1 = -B4/B2, and the sliding dynamics are
@@ -102,9 +97,7 @@ def firmware_config(robot: Robot, blocks: dict[str, ca.Function]) -> dict[str, A
     rate = _int(robot, "control_rate_hz")
     if 1_000_000 % rate:
         raise ConfigError(f"control_rate_hz={rate} does not divide 1 s into whole microseconds")
-    tpr = robot["position_ticks_per_rev"]
-    knee_ticks = [robot["knee_zero_ticks"] + (robot[k] - robot["knee_nominal"]) * tpr
-                  / (2 * math.pi) for k in ("knee_min", "knee_max")]
+    knee_ticks = [Units(robot).knee_ticks(robot[k]) for k in ("knee_min", "knee_max")]
     lo, hi = sorted(knee_ticks)
     floats = [
         {"macro": "BALBOT_CONTROL_T", "value": _c_float(1.0 / rate), "doc": "control period T, s"},
