@@ -30,7 +30,7 @@ paper: $(VENV)/.installed
 	$(BALBOT) paper --out $(BUILD)/paper
 
 test: $(VENV)/.installed
-	$(PY) -m ruff check balbot codegen host hil tests
+	$(PY) -m ruff check balbot codegen common host hil cli tests
 	$(PY) -m pytest -q
 
 bench: $(VENV)/.installed
@@ -57,7 +57,7 @@ wheel-check:
 	CONSTRAINTS=$(CONSTRAINTS) PYTHON=$(PYTHON) .ci/wheel-check
 
 lint: $(VENV)/.installed
-	$(PY) -m ruff check balbot codegen host hil tests
+	$(PY) -m ruff check balbot codegen common host hil cli tests
 
 clean:
 	rm -rf $(BUILD)

@@ -34,10 +34,10 @@ from pathlib import Path
 from typing import Any
 
 from balbot.codegen.robot import Robot
+from balbot.common import protocol as P
 from balbot.hil import registry
 from balbot.hil.pty import Pty, open_pty
 from balbot.hil.world import Fault, FaultError, World, parse_fault, record_dict
-from balbot.host import protocol as P
 
 __all__ = ["Emulator", "EmulatorOptions", "parse_speed"]
 

@@ -4,7 +4,7 @@ whole firmware on the emulated OpenCR; see firmware/hal/emu/fuzz_link.c).
     python -m balbot.hil.fuzz --runs 200000 --out build/fuzz      # `make fuzz`
     fuzz(runs=2000, out=tmp)  -> FuzzResult(executions, crashes, seconds, ...)
 
-The corpus starts from one valid frame of every message the host sends (host.protocol, the
+The corpus starts from one valid frame of every message the host sends (common.protocol, the
 same spec as the firmware's codec) plus a few malformed ones, so the fuzzer starts past the
 CRC. Crashes are left as ``crash-*`` files in ``out`` (reproduce: ``fuzz_link FILE``).
 """
@@ -36,7 +36,7 @@ class FuzzResult:
 
 def seed_corpus(corpus: Path) -> int:
     """Write one valid frame per host message, and a few broken ones; returns how many."""
-    from balbot.host import protocol as P
+    from balbot.common import protocol as P
 
     corpus.mkdir(parents=True, exist_ok=True)
     seeds: list[bytes] = []

@@ -36,9 +36,10 @@ def _runs(spec: Any) -> list[tuple[Any, str, dict[str, Any]]]:
         jobs = s.jobs()
         if s.calibrate:             # the robot's calibrated geometry, as the sweep runs it
             from balbot.hil.sweep import calibration
+            from balbot.hil.sweep.engines import InProcess
 
             jobs = calibration.apply(jobs, calibration.calibrations(
-                jobs, calibration.InProcess(), s.time_limit_s, s.retries))
+                jobs, InProcess(), s.time_limit_s, s.retries))
         for job in jobs:
             out.append((job.scenario, ctrl, run_one(replace(job, series=True))))
     return out

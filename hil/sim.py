@@ -20,7 +20,7 @@ import casadi as ca
 import numpy as np
 from balbot.codegen import controllers as ctl
 from balbot.codegen.robot import Robot, load
-from balbot.hil import metrics
+from balbot.common import metrics
 from balbot.hil.plant import (
     ND,
     NX,

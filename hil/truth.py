@@ -167,7 +167,7 @@ class EmulatorProcess:
     def __init__(self, *, speed: str = "max", seed: int = 0, faults: Sequence[str] = (),
                  extra: Sequence[str] = (), lib: Path | None = None,
                  start_timeout: float = 120.0) -> None:
-        cmd = [sys.executable, "-m", "balbot.host.cli", "emulate", "--speed", speed, "--seed",
+        cmd = [sys.executable, "-m", "balbot.cli.main", "emulate", "--speed", speed, "--seed",
                str(seed)]
         for f in faults:
             cmd += ["--fault", f]

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 from balbot.codegen.robot import Robot
+from balbot.common.truth_layout import TRUTH
 
 __all__ = ["World", "Fault", "FaultError", "parse_fault", "fault_values", "PLACE_PITCH_MAX_DEG",
            "FAULT_KINDS", "record_dict",
@@ -30,7 +31,7 @@ __all__ = ["World", "Fault", "FaultError", "parse_fault", "fault_values", "PLACE
 
 # codegen/protocol.toml [limits]: the OpenCR's CDC TX buffer drains once per 1 ms USB frame
 USB_BYTES_PER_MS = 2048
-TRUTH_FIELDS = ("x", "y", "yaw", "pitch", "roll", "v", "yaw_rate", "pitch_rate")
+TRUTH_FIELDS = TRUTH
 
 
 class EmuConfig(C.Structure):
@@ -48,7 +49,7 @@ class EmuConfig(C.Structure):
 
 class EmuRecord(C.Structure):
     _fields_ = [
-        ("t_us", C.c_uint64), ("truth", C.c_double * 8), ("u", C.c_double * 4),
+        ("t_us", C.c_uint64), ("truth", C.c_double * len(TRUTH)), ("u", C.c_double * 4),
         ("d", C.c_double * 6), ("present_velocity", C.c_int32 * 4),
         ("present_position", C.c_int32 * 4), ("torque_enable", C.c_uint8 * 4),
         ("hw_error", C.c_uint8 * 4), ("imu", C.c_double * 5), ("battery_v", C.c_double),

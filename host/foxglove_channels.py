@@ -37,7 +37,8 @@ from collections import deque
 from collections.abc import Iterable
 from typing import Any
 
-from balbot.host import protocol as P
+from balbot.common import protocol as P
+from balbot.common.truth_layout import TRUTH_UNITS
 
 __all__ = ["TOPICS", "JSON_TOPICS", "TRUTH_UNITS", "Stamper", "Publisher", "json_schema",
            "messages", "robot_time_us", "convert", "field_key"]
@@ -46,10 +47,6 @@ _TEL = next(m for m in P.SPEC.messages if m.name == "telemetry")
 _FIELDS = {f.name: f for f in _TEL.fields}
 _U32 = 1 << 32
 
-#: The plant's true state (hil.plant_model.TRUTH order) and its units.
-TRUTH_UNITS: dict[str, str] = {"x": "m", "y": "m", "yaw": "rad", "pitch": "rad",
-                               "roll": "rad", "v": "m/s", "yaw_rate": "rad/s",
-                               "pitch_rate": "rad/s"}
 
 # topic -> (schema title, description, [(source field, display unit)])
 _TYPED: dict[str, tuple[str, str, list[tuple[str, str]]]] = {

@@ -32,10 +32,15 @@ from typing import Any
 
 import serial
 import serial.tools.list_ports
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.errors import BalbotError, NoAnswerError, ParamError, PortError, SpecMismatchError
 from balbot.host.robot_clock import RobotClock
-from balbot.host.server import AUTH_PREFIX, CONTROL_TAKEN, NOT_IN_CONTROL, TAKE_CONTROL_LINE
+from balbot.host.serve_preamble import (
+    AUTH_PREFIX,
+    CONTROL_TAKEN,
+    NOT_IN_CONTROL,
+    TAKE_CONTROL_LINE,
+)
 
 __all__ = ["Robot", "PortInfo", "ParamInfo", "LinkStats", "CommandRefused", "ControlLost",
            "ControlRefused", "TAKE_CONTROL_ENV", "list_ports",

@@ -22,7 +22,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.errors import BalbotError, ParamError
 
 __all__ = ["read", "write", "format_f32", "enum_of", "parse_value", "display_value",

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.checks import writable_file
 from balbot.host.errors import BalbotError
 from balbot.host.foxglove_channels import Publisher, Stamper
@@ -249,7 +249,7 @@ def record_sim(res: Any, path: Path | str, *, robot: Any, config: dict[str, str]
     """A `balbot sim` run into MCAP on the same channels as a robot run (plus the truth),
     sampled at the robot's telemetry rate so the two open side by side; returns frames."""
     from balbot.codegen import controllers as ctl
-    from balbot.hil.plant_model import TRUTH
+    from balbot.common.truth_layout import TRUTH
 
     params = {t.name: f"{t.value!r} [{t.min!r}, {t.max!r}]" for t in robot.tunables()}
     meta = {"host": host_identity(), "sim": config, "parameters": params}

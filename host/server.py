@@ -49,22 +49,26 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.errors import BalbotError
+from balbot.host.serve_preamble import (
+    AUTH_OK,
+    AUTH_PREFIX,
+    CONTROL_TAKEN,
+    NOT_IN_CONTROL,
+    TAKE_CONTROL_LINE,
+)
 
-__all__ = ["Hub", "Server", "HubStats", "AUTH_PREFIX", "TAKE_CONTROL_LINE", "DEFAULT_LISTEN",
-           "CLIENT_QUEUE", "MAX_CLIENTS", "MIN_TOKEN", "CONTROL_TAKEN", "NOT_IN_CONTROL",
+__all__ = ["Hub", "Server", "HubStats", "DEFAULT_LISTEN", "CLIENT_QUEUE", "MAX_CLIENTS",
+           "MIN_TOKEN",
            "parse_address", "is_loopback", "check_token"]
 
-AUTH_PREFIX = b"BALBOT-AUTH "
-TAKE_CONTROL_LINE = b"BALBOT-TAKE-CONTROL"
 _PREAMBLE = b"BALBOT-"
 # A web page can send bytes to any port on 127.0.0.1 (fetch/XHR/form POST, WebSocket), but
 # only as an HTTP request: a request line ("POST / HTTP/1.1"), then headers, then a body
 # that may hold COBS frames after a 0x00. No balbot client starts with an HTTP method.
 _HTTP_METHOD = re.compile(rb"[A-Z]{3,7} ")
 _HTTP_METHOD_SO_FAR = re.compile(rb"[A-Z]{1,7}")
-AUTH_OK = b"OK\n"
 DEFAULT_LISTEN = ("127.0.0.1", 5790)
 #: Frames queued for one client before its oldest are dropped: 40 s of telemetry at 50 Hz.
 CLIENT_QUEUE = 2000
@@ -85,10 +89,6 @@ COMMANDS = frozenset({"mode", "setpoint", "traj_point", "param_set", "param_comm
                       "param_reset"})
 ACKED = frozenset({"mode", "param_set", "param_commit", "param_reset"})
 STREAMS = frozenset({"setpoint", "traj_point", "heartbeat"})
-#: The log line the client that lost control gets (host.link raises ControlLost on it).
-CONTROL_TAKEN = "serve: control taken by another client"
-#: The nack reason (char[32]) a command gets from a client not in control.
-NOT_IN_CONTROL = "another client has control"
 _PENDING_S = 3.0            # how long a request waits for its param_value / hello_reply
 _ACK_WAIT_S = 0.5           # a command's ack holds other requests this long at most
 _LISTING_S = 1.0            # a listing with no param_value for this long has ended

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.foxglove_channels import Stamper
 
 __all__ = ["COLUMNS", "HEADER", "CsvRecorder", "read_csv", "seq_gaps", "time_s", "plot"]

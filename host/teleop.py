@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import IO, Any, Protocol
 
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 __all__ = ["Setpoint", "Limits", "apply_key", "decode_keys", "format_status", "KEYS",
            "STATUS_WIDTH",

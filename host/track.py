@@ -2,7 +2,7 @@
 
     traj = hil.trajectories.make("circle", robot_description)
     result = track(robot, traj, duration=30.0)
-    result.metrics            # the same keys as `balbot sim` (hil.metrics.compute)
+    result.metrics            # the same keys as `balbot sim` (common.metrics.compute)
 
 The host never looks at its own clock to pace: each telemetry frame says the robot's time
 ``t_us``, and :class:`Pacer` answers with the reference points due up to ``lookahead`` after
@@ -22,64 +22,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from balbot.codegen.robot import load as load_robot
-from balbot.hil import metrics as metrics_mod
-from balbot.host import protocol as P
+from balbot.common import metrics as metrics_mod
+from balbot.common import protocol as P
+from balbot.common.pacing import Pacer, from_pose, max_lookahead
 from balbot.host.errors import NoAnswerError
 from balbot.host.link import CommandRefused, ControlLost
 from balbot.host.robot_clock import RobotClock
 
-__all__ = ["RobotClock", "Pacer", "TrackResult", "track", "from_pose", "max_lookahead",
-           "ROBOT_QUEUE_POINTS"]
-
-#: Future points the firmware queues (robot.toml track_queue_points); a longer lookahead
-#: would make it drop the oldest queued points, i.e. the ones due next.
-ROBOT_QUEUE_POINTS = int(load_robot()["track_queue_points"])
-
-
-def max_lookahead(rate_hz: float) -> float:
-    """The longest lookahead whose points fit the robot's queue (one slot spare)."""
-    return (ROBOT_QUEUE_POINTS - 2) / rate_hz
-
-
-@dataclass
-class Pacer:
-    """Which reference points to send, given the robot's time (pure; robot-time ms).
-
-    Point k is the trajectory at ``k / rate_hz`` s, due at ``t0_ms + 1000 k / rate_hz``.
-    Points run to ``duration`` plus one lookahead, so the robot still has a reference
-    while the final mode change travels. Points already in the past are skipped (all but
-    the latest one: the robot needs a point at or before its present time)."""
-    at: Callable[[float], tuple[float, float, float, float, float]]
-    t0_ms: int
-    duration: float
-    rate_hz: float = 50.0
-    lookahead: float = 0.15
-    next_k: int = 0
-    sent: int = 0
-
-    def due(self, robot_ms: int) -> list[tuple[int, float, float, float, float, float]]:
-        """Points (t_ms, x, y, theta, v, w) to send now; each is returned once."""
-        horizon = robot_ms + 1000.0 * self.lookahead
-        last_k = math.floor((self.duration + self.lookahead) * self.rate_hz)
-        out = []
-        while self.next_k <= last_k:
-            t_ms = self.t_ms(self.next_k)
-            if t_ms > horizon:
-                break
-            late = self.t_ms(self.next_k + 1) <= robot_ms and self.next_k + 1 <= last_k
-            if not late:
-                tau = self.next_k / self.rate_hz
-                out.append((t_ms, *self.at(tau)))
-            self.next_k += 1
-        self.sent += len(out)
-        return out
-
-    def t_ms(self, k: int) -> int:
-        return self.t0_ms + round(1000.0 * k / self.rate_hz)
-
-    def finished(self, robot_ms: int) -> bool:
-        return robot_ms >= self.t0_ms + 1000.0 * self.duration
+__all__ = ["TrackResult", "track", "drain_telemetry"]
 
 
 @dataclass
@@ -98,7 +48,7 @@ def _is_fallen(tel: dict[str, Any], fall_rad: float) -> bool:
 
 def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
           lookahead: float = 0.15, lead: float = 0.1, controller: str | None = None,
-          timeout: float = 2.0, fall_deg: float = 45.0,
+          timeout: float = 2.0, fall_deg: float = metrics_mod.FALL_DEG,
           progress: Callable[[float, dict[str, Any]], None] | None = None,
           truth: Any = None) -> TrackResult:
     """Follow ``traj`` (``.at(t) -> (x, y, theta, v, w)``) for ``duration`` s of robot time;
@@ -116,11 +66,11 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
     if controller is None:      # keep the robot's own: never change what was not named
         controller = P.enum_name("controller", robot.current_controller(timeout))
     clock = RobotClock()
-    batch = _batch(robot, timeout)              # drained: pace from the newest frame
+    batch = drain_telemetry(robot, timeout)              # drained: pace from the newest frame
     if batch[-1]["mode"] == P.Mode.IDLE:
         robot.set_mode("balance", controller=controller, timeout=timeout)
         # arming may have waited for the attitude estimate to settle: time has moved on
-        batch = _batch(robot, timeout)
+        batch = drain_telemetry(robot, timeout)
     now_ms = clock.update(batch[-1]["t_ms"])
     # The robot's odometry pose persists between runs: the trajectory starts where the
     # robot is, not at the origin (a reference metres away makes it lunge and fall).
@@ -144,7 +94,7 @@ def track(robot: Any, traj: Any, duration: float, *, rate_hz: float = 50.0,
         while not why and not pacer.finished(now_ms):
             # Every frame is logged, but points are paced from the newest one: a host
             # that fell behind catches up at once instead of feeding stale times.
-            batch = _batch(robot, timeout)
+            batch = drain_telemetry(robot, timeout)
             for tel in batch:
                 t_ms = clock.update(tel["t_ms"])
                 if tel["mode"] == P.Mode.TRACK and t_ms >= pacer.t0_ms:
@@ -235,7 +185,7 @@ def _true_metrics(odo_m: dict[str, Any], log: list[dict[str, Any]],
     return m
 
 
-def _batch(robot: Any, timeout: float) -> list[dict[str, Any]]:
+def drain_telemetry(robot: Any, timeout: float) -> list[dict[str, Any]]:
     """The next telemetry frame (waiting up to ``timeout``) and all queued behind it."""
     tel = robot.read_telemetry(timeout=timeout)
     if tel is None:
@@ -244,21 +194,6 @@ def _batch(robot: Any, timeout: float) -> list[dict[str, Any]]:
     while (more := robot.read_telemetry(timeout=0)) is not None:
         batch.append(more)
     return batch
-
-
-def from_pose(at: Callable[[float], tuple[float, float, float, float, float]],
-              pose: tuple[float, float, float]
-              ) -> Callable[[float], tuple[float, float, float, float, float]]:
-    """``at`` (a trajectory starting at the origin, heading +x) moved to start at ``pose``
-    (x0, y0, theta0): rotated by theta0 and shifted; v and w are unchanged."""
-    x0, y0, th0 = (float(p) for p in pose)
-    c, s = math.cos(th0), math.sin(th0)
-
-    def moved(t: float) -> tuple[float, float, float, float, float]:
-        xr, yr, thr, v, w = at(t)
-        return x0 + c * xr - s * yr, y0 + s * xr + c * yr, th0 + thr, v, w
-
-    return moved
 
 
 def _stop(robot: Any, controller: str, quiet: bool = False, timeout: float = 1.0) -> str:

@@ -31,6 +31,7 @@ import numpy as np
 from balbot.codegen.model import free_dynamics
 from balbot.codegen.robot import Robot, RobotDescriptionError
 from balbot.codegen.units import LegGeometry, Units
+from balbot.common.truth_layout import TRUTH
 
 from . import battery, ground, imu
 from .actuator import PWM_FULL, XM430
@@ -51,7 +52,6 @@ STATE = ["x", "y", "yaw", "pitch", "phi_l", "phi_r", "dphi_l", "dphi_r", "dpitch
          "dknee_l", "dknee_r"]
 NX = len(STATE)
 ND = 6
-TRUTH = ["x", "y", "yaw", "pitch", "roll", "v", "yaw_rate", "pitch_rate"]
 
 # What `--plant-param` accepts: every name the plant or the run (sim / emulator start) reads.
 # Anything else in robot.toml belongs to the controllers or the firmware and is refused.
@@ -338,8 +338,12 @@ def build_plant(robot: Robot, *, quantize: bool = True,
                                    ["cimu", "acc", "gyro", "dt", *PN],
                                    ["cimu_next", "rpy", "gyro_data", "raw_words"])
 
-    truth = ca.vertcat(X["x"], X["y"], X["yaw"], X["pitch"], roll, v_fwd, X["dyaw"],
-                       X["dpitch"])
+    by_name = {"x": X["x"], "y": X["y"], "yaw": X["yaw"], "pitch": X["pitch"], "roll": roll,
+               "v": v_fwd, "yaw_rate": X["dyaw"], "pitch_rate": X["dpitch"]}
+    if set(by_name) != set(TRUTH):
+        raise ValueError(f"truth: {sorted(set(by_name) ^ set(TRUTH))} differ from "
+                         "common/truth_layout.py")
+    truth = ca.vertcat(*(by_name[n] for n in TRUTH))
     out["truth"] = ca.Function("truth", [x, d, *P], [truth], ["x", "d", *PN], ["truth"])
     return out
 

@@ -6,7 +6,7 @@
     summary = summarize(spec, rows)
 
 Rows (one per run, in (robot, scenario) order): ``robot``, ``scenario``, ``seed``,
-``controller``, every drawn plant parameter by its robot.toml name, then hil/batch.py's
+``controller``, every drawn plant parameter by its robot.toml name, then hil/run_rows.py's
 ROW_KEYS and ``attempts``.
 """
 
@@ -18,8 +18,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from balbot.hil.batch import ROW_KEYS, Job
-from balbot.hil.metrics import STEP_KEYS
+from balbot.common.metrics import STEP_KEYS
+from balbot.hil.lockstep import Job
+from balbot.hil.run_rows import ROW_KEYS
 from balbot.hil.sweep import calibration
 from balbot.hil.sweep.spec import Spec
 
@@ -175,7 +176,7 @@ def summarize(spec: Spec, rows: list[dict[str, Any]], *, worst: int = 5,
 
 
 # --- replays that reproduce a row ---------------------------------------------------------
-#: The keys `balbot sweep --replay` compares: every result of the row (hil/batch.py ROW_KEYS).
+#: The keys `balbot sweep --replay` compares: every result of the row (hil/run_rows.py ROW_KEYS).
 REPLAY_KEYS = ROW_KEYS
 SPEC_COPY = "spec.toml"
 

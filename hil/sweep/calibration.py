@@ -1,9 +1,9 @@
 """UMBmark odometry calibration of a drawn robot, in process (`[sweep] calibrate = true`).
 
 Before a robot's scenario runs, it is calibrated the way `balbot calibrate --truth` does it
-on the emulator (host/commands/calibrate.py, its defaults): per pass a straight leg out (the
+on the emulator (cli/commands/calibrate.py, its defaults): per pass a straight leg out (the
 scale UMBmark cannot see: true over odometry length) and back, then the square clockwise and
-counter-clockwise, the end errors from the plant's truth (host/umbmark.py's ``end_error``),
+counter-clockwise, the end errors from the plant's truth (common/umbmark.py's ``end_error``),
 the corrected geometry by ``umbmark`` and set as the live odometry parameters for the next
 pass; two passes (UMBmark is first order). The square, speeds, pacing (20 points/s, 0.6 s
 lookahead) and formulas are the CLI's; the robot is the C firmware + plant of the sweep
@@ -28,11 +28,9 @@ from pathlib import Path
 from typing import Any
 
 from balbot.codegen.robot import Robot
-from balbot.hil.batch import FALL_DEG, HOST_PERIOD_US, Job, Scenario, StreamHost
-from balbot.hil.plant import ground
-from balbot.hil.plant.imu import boot_us
-from balbot.host import protocol as P
-from balbot.host.umbmark import (
+from balbot.common import protocol as P
+from balbot.common.metrics import FALL_DEG
+from balbot.common.umbmark import (
     PARAM_NAMES,
     REST_MAX_S,
     REST_WINDOW_S,
@@ -42,9 +40,12 @@ from balbot.host.umbmark import (
     square_profile,
     umbmark,
 )
+from balbot.hil.lockstep import HOST_PERIOD_US, Job, Scenario, StreamHost
+from balbot.hil.plant import ground
+from balbot.hil.plant.imu import boot_us
 
 __all__ = ["KIND", "SIDE", "SPEED", "TURN_RATE", "PASSES", "calibration_job", "calibrate",
-           "true_geometry", "ROW_KEYS", "apply", "calibrations", "InProcess",
+           "true_geometry", "ROW_KEYS", "apply", "calibrations",
            "PARAM_NAMES"]
 
 KIND = "calibrate"               # hil/batch.py's run_one hands jobs of this kind to calibrate()
@@ -120,7 +121,7 @@ class _Session:
 
     def drive(self, rows: list[tuple[float, float, float]]) -> tuple[float, float, float]:
         """host/track.py's track() in lockstep, then mode balance; the odometry pose."""
-        from balbot.host.track import Pacer, from_pose
+        from balbot.common.pacing import Pacer, from_pose
 
         duration = rows[-1][0]
         traj = _profile(tuple(rows), self.nominal.digest())
@@ -147,7 +148,7 @@ class _Session:
                 beat_ms = now_ms
         send(P.ModeMsg(mode=P.Mode.BALANCE, controller=0))
         self.step(HOST_PERIOD_US)
-        # the end point once the robot has stopped (host/umbmark.py REST_*), as the CLI
+        # the end point once the robot has stopped (common/umbmark.py REST_*), as the CLI
         before, waited = self.odometry(), 0.0
         while waited < REST_MAX_S:
             self.step(int(REST_WINDOW_S * 1e6))
@@ -201,23 +202,6 @@ def calibrate(world: Any, nominal: Robot, job: Job) -> dict[str, Any]:
 
 
 # --- the driver side: once per robot, before its scenario jobs ------------------------------
-class InProcess:
-    """An engine that runs jobs here, one after another (replays, tests)."""
-
-    def run(self, jobs: list[Job], timeout: float, retries: int, on_done: Any = None
-            ) -> list[dict[str, Any]]:
-        from balbot.hil.batch import run_one
-
-        rows = []
-        for j in jobs:
-            try:
-                row = {**run_one(j), "status": "ok"}
-            except Exception as exc:       # as engines.execute reports a run's error
-                row = {"status": f"error: {exc}"}
-            rows.append({**row, "attempts": 1})
-        return rows
-
-
 _CACHE: dict[tuple[Any, ...], dict[str, Any]] = {}
 
 

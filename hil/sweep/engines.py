@@ -22,10 +22,12 @@ import threading
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from balbot.hil.batch import Job
+from balbot.hil.batch import run_one
+from balbot.hil.lockstep import Job
 from balbot.hil.sweep.runner import Runner, RunnerDied, RunTimeout
 
-__all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "execute", "make_engine"]
+__all__ = ["ENGINES", "EngineError", "LocalEngine", "DaskEngine", "InProcess", "execute",
+           "make_engine"]
 
 OnDone = Callable[[int, dict[str, Any]], None]
 
@@ -52,6 +54,21 @@ def execute(runner: Runner, job: Job, timeout: float, retries: int) -> dict[str,
             row = {"status": f"error: {exc}"}
         row["attempts"] = attempts
         return row
+
+
+class InProcess:
+    """An engine that runs jobs here, one after another (replays, tests)."""
+
+    def run(self, jobs: list[Job], timeout: float, retries: int, on_done: Any = None
+            ) -> list[dict[str, Any]]:
+        rows = []
+        for j in jobs:
+            try:
+                row = {**run_one(j), "status": "ok"}
+            except Exception as exc:       # as engines.execute reports a run's error
+                row = {"status": f"error: {exc}"}
+            rows.append({**row, "attempts": 1})
+        return rows
 
 
 class LocalEngine:

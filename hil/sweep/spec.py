@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from balbot.codegen.robot import Robot, load
-from balbot.hil.batch import SCENARIO_KINDS, Job, Scenario
+from balbot.hil.lockstep import SCENARIO_KINDS, Job, Scenario
 from balbot.hil.world import FaultError, parse_fault
 
 __all__ = ["SpecError", "Dist", "Spec", "load_spec", "parse_spec", "DISTS"]
@@ -209,7 +209,7 @@ def parse_spec(data: dict[str, Any], path: Path = Path("<spec>"), *, strict: boo
             raise SpecError(f"{where}: low must be below high")
         tune[name] = (lo, hi)
     if calibrate:
-        from balbot.host.umbmark import PARAM_NAMES
+        from balbot.common.umbmark import PARAM_NAMES
 
         both = sorted(set(PARAM_NAMES) & (set(params) | set(tune)))
         if both:

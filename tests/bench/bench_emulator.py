@@ -9,9 +9,9 @@ from pathlib import Path
 from typing import Any
 
 from balbot.codegen.robot import load
+from balbot.common import protocol as P
 from balbot.hil.build import build_emulator
 from balbot.hil.world import World
-from balbot.host import protocol as P
 
 SIM_SECONDS = 60.0
 SETPOINTS = 60

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 from balbot.codegen import protocol
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 ARM = ["-mcpu=cortex-m7", "-mthumb", "-mfpu=fpv5-sp-d16", "-mfloat-abi=softfp", "-Os"]
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from balbot.host.cli import main
+from balbot.cli.main import main
 
 from tests.controllers.test_blocks import _kinematic_loop, call
 

@@ -10,8 +10,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from balbot.host.cli import main
-from balbot.host.commands import flash
+from balbot.cli.commands import flash
+from balbot.cli.main import main
 
 from tests.firmware.build import compile_c, require_core, require_tool
 

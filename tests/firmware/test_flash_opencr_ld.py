@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen import opencr_build
-from balbot.host.cli import main
 
 from tests.firmware.build import require_core, require_tool
 
@@ -150,7 +150,7 @@ def test_with_neither_tool_one_line_says_what_to_install(
 def test_an_unreadable_port_names_the_udev_rule(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from balbot.host.commands import flash
+    from balbot.cli.commands import flash
 
     real = os.access
     monkeypatch.setattr(flash.os, "access",

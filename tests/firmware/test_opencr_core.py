@@ -138,7 +138,7 @@ def test_core_discovery_order(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
 def test_gen_check_builds_against_the_real_core_without_arduino_cli(
         core: opencr_build.OpenCRCore, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
         capsys: pytest.CaptureFixture[str]) -> None:
-    from balbot.host.cli import main
+    from balbot.cli.main import main
 
     monkeypatch.setenv("BALBOT_OPENCR_CORE", str(core.path))
     monkeypatch.setenv("PATH", "/usr/bin:/bin")  # no arduino-cli needed

@@ -8,8 +8,8 @@ import subprocess
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen import robot as robot_description
-from balbot.host.cli import main
 
 from tests.firmware.build import WARNINGS, compile_c, generate, require_tool
 

@@ -8,9 +8,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from balbot.codegen.robot import Robot, load
+from balbot.common import protocol as P
 from balbot.hil.build import build_emulator
 from balbot.hil.world import World
-from balbot.host import protocol as P
 
 
 @dataclass

@@ -26,7 +26,7 @@ def _plant_params() -> list[str]:
 
 
 def _cli(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "balbot.host.cli", *argv], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "balbot.cli.main", *argv], capture_output=True,
                           text=True, timeout=600)
 
 
@@ -35,7 +35,7 @@ LOOKAHEAD_S = 0.6
 
 def _circle(s) -> dict:
     # in lockstep (tests/hil/harness.py): robot time runs only as fast as track keeps up
-    r = s.host_process([sys.executable, "-m", "balbot.host.cli", "track", "--port", s.emu.port,
+    r = s.host_process([sys.executable, "-m", "balbot.cli.main", "track", "--port", s.emu.port,
                         "--truth", s.emu.truth_path, "--trajectory", "circle", "--duration",
                         "30", "--rate", "20", "--lookahead", str(LOOKAHEAD_S)],
                        lookahead_s=LOOKAHEAD_S, wall_timeout=900)
@@ -52,7 +52,7 @@ def test_calibrate_makes_the_true_circle_error_small(tmp_path: Path, session) ->
     assert before["final_position_error_m"] > 0.05  # odometry cannot see it
     # calibrate listens to telemetry between its legs without sending: lockstep on what it
     # has read (margin_s=None), robot time within a telemetry period of it
-    r = s.host_process([sys.executable, "-m", "balbot.host.cli", "calibrate", "--port",
+    r = s.host_process([sys.executable, "-m", "balbot.cli.main", "calibrate", "--port",
                         s.emu.port, "--truth", s.emu.truth_path, "--out", str(out), "--json"],
                        margin_s=None, wall_timeout=1200)
     assert r.returncode == 0, r.stderr

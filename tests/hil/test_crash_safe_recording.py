@@ -28,7 +28,7 @@ def _record_then_kill(emu: EmulatorProcess, path: Path) -> float:
     """Start the recorder, SIGKILL it RECORD_S robot seconds after its file appears;
     returns the robot time of the kill [s]."""
     assert emu.truth is not None
-    p = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "telemetry", "--port",
+    p = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "telemetry", "--port",
                           emu.port, "--record", str(path), "--quiet"],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:

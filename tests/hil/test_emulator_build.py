@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from balbot.codegen.firmware import render_sketch
 from balbot.codegen.robot import load
+from balbot.common import protocol as P
 from balbot.hil.build import EmuBuild, build_emulator
-from balbot.host import protocol as P
 
 from tests.firmware.build import require_tool
 from tests.hil.harness import BOOT_S, BOOT_US

@@ -27,7 +27,7 @@ IDS = [int(ROBOT[k]) for k in ("wheel_id_left", "wheel_id_right", "knee_id_left"
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_emulate_prints_its_ports_first_and_cleans_up_on_a_signal(emu_lib: Path, sig) -> None:
-    p = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "emulate", "--speed", "1",
+    p = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "emulate", "--speed", "1",
                           "--lib", str(emu_lib)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     assert p.stdout is not None

@@ -9,8 +9,8 @@ import math
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.hil.truth import EmulatorProcess
-from balbot.host.cli import main
 
 pytestmark = pytest.mark.hil
 

@@ -8,8 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen.robot import load
-from balbot.host.cli import main
 
 from tests.hil.harness import Session
 

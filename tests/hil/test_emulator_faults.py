@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.hil.harness import Session
 

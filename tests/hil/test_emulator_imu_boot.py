@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 from balbot.codegen.robot import load
+from balbot.common import protocol as P
 from balbot.hil.plant import initial_state
 from balbot.hil.world import World, record_dict
-from balbot.host import protocol as P
 
 from tests.hil.harness import BOOT_US
 

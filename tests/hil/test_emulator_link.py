@@ -7,7 +7,7 @@ import os
 
 import pytest
 from balbot.codegen.robot import load
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.errors import ParamError
 
 from tests.hil.harness import Session

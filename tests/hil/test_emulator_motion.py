@@ -12,10 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 from balbot.codegen.robot import load
-from balbot.hil import metrics
+from balbot.common import metrics
+from balbot.common import protocol as P
 from balbot.hil.sim import SimConfig, simulate
 from balbot.hil.trajectories import make
-from balbot.host import protocol as P
 from balbot.host.track import track
 
 from tests.hil.harness import Session
@@ -86,7 +86,7 @@ def test_track_reaches_the_accuracy_of_the_offline_simulation(session, name: str
 
 
 def _track_argv(port: str, *extra: str) -> list[str]:
-    return [sys.executable, "-m", "balbot.host.cli", "track", "--port", port,
+    return [sys.executable, "-m", "balbot.cli.main", "track", "--port", port,
             "--trajectory", "line", "--rate", "20", "--lookahead", "0.6", *extra]
 
 

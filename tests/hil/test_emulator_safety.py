@@ -7,7 +7,7 @@ import math
 
 import pytest
 from balbot.codegen.robot import load
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.link import CommandRefused
 
 from tests.hil.harness import balancing

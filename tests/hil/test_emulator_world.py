@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 from balbot.codegen.robot import load
+from balbot.common import protocol as P
 from balbot.hil.world import World, parse_fault
-from balbot.host import protocol as P
 
 from tests.hil.harness import BOOT_S, BOOT_US
 

@@ -12,10 +12,11 @@ import math
 import numpy as np
 import pytest
 from balbot.codegen.robot import load
-from balbot.hil import batch
+from balbot.common import protocol as P
+from balbot.common.metrics import FALL_DEG
+from balbot.hil import batch, library_cache, lockstep
 from balbot.hil.plant.imu import boot_us
 from balbot.hil.world import World
-from balbot.host import protocol as P
 
 pytestmark = pytest.mark.hil
 ROBOT = load()
@@ -76,11 +77,11 @@ def test_the_walk_is_fixed_by_the_seed(emu_lib) -> None:
 def _balance(plant: dict[str, float], seed: int, until_s: float
              ) -> tuple[np.ndarray, bool]:
     """Balance in place; rows (t s, firmware pitch - true pitch deg, bias_y dps)."""
-    nominal = batch._nominal()
+    nominal = library_cache.nominal()
     pr = nominal.with_overrides(plant)
-    w = World.create(nominal, lib=batch.plant_library(nominal, pr), private=True, seed=seed,
+    w = World.create(nominal, lib=library_cache.plant_library(nominal, pr), private=True, seed=seed,
                      plant_robot=pr, record_every_us=5000)
-    h = batch.StreamHost(w)
+    h = lockstep.StreamHost(w)
     t = boot_us(nominal) + 10_000
     h.step_to(t)
     t += int(1e6 * nominal["att_settle_s"]) + 50_000
@@ -89,12 +90,12 @@ def _balance(plant: dict[str, float], seed: int, until_s: float
     rows, fell = [], False
     sigma = pr["imu_gyro_bias_walk_dps_rts"]
     while t < until_s * 1e6:
-        t += batch.HOST_PERIOD_US
+        t += lockstep.HOST_PERIOD_US
         new = h.step_to(t)
         h.send(P.HeartbeatMsg(host_time_ms=t // 1000))
         truth = w.snapshot().truth
         rows.append((t * 1e-6, math.degrees(new[-1].pitch - truth[3]), sigma * _walk(w)[1]))
-        fell = fell or abs(truth[3]) > math.radians(batch.FALL_DEG)
+        fell = fell or abs(truth[3]) > math.radians(FALL_DEG)
     _close(w)
     return np.array(rows), fell
 
@@ -131,7 +132,7 @@ def test_the_nominal_circle_balances_with_the_datasheet_drift() -> None:
     """robot.toml's typical drift (5.7e-5 dps/sqrt(s)): 30 s circle, C firmware + plant, true
     error < 1 cm (the exact-geometry robot: odometry's geometry is the plant's)."""
     assert ROBOT["imu_gyro_bias_walk_dps_rts"] > 0
-    row = batch.run_one(batch.Job(batch.Scenario("circle", "circle", duration=30.0), seed=1))
+    row = batch.run_one(lockstep.Job(lockstep.Scenario("circle", "circle", duration=30.0), seed=1))
     assert not row["fell"]
     assert row["final_position_error_m"] < 0.01
     _, fell = _balance({}, seed=1, until_s=10.0)

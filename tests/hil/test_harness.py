@@ -9,7 +9,7 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.hil.harness import Session
 

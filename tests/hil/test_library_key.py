@@ -1,4 +1,4 @@
-"""The emulator library a sweep runs is keyed by what it is made from (hil/batch.py
+"""The emulator library a sweep runs is keyed by what it is made from (hil/library_cache.py
 sources_key: the import closure of the generating modules, their data files, the firmware
 tree, the compiler): an edit of any of them gives a new library, never a stale one.
 
@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from balbot.hil.batch import import_closure, sources_key
+from balbot.hil.library_cache import import_closure, sources_key
 
 from tests.mutations import _copy
 
@@ -59,7 +59,7 @@ def test_editing_any_file_under_hil_plant_changes_the_library_key(copy: Path) ->
 
 _BUILD = """
 import hashlib, json, sys
-from balbot.hil.batch import plant_library, _nominal
+from balbot.hil.library_cache import plant_library, nominal as _nominal
 n = _nominal()
 lib = plant_library(n, n)
 print(json.dumps({"lib": str(lib), "sha": hashlib.sha256(lib.read_bytes()).hexdigest()}))

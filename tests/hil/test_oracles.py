@@ -12,7 +12,7 @@ import math
 
 import pytest
 from balbot.codegen.robot import load
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.hil.harness import Session, balancing
 

@@ -9,11 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from balbot.codegen.robot import load
-from balbot.hil import batch
-from balbot.hil.batch import Job, Scenario, run_one
+from balbot.common import protocol as P
+from balbot.hil import library_cache, lockstep
+from balbot.hil.batch import run_one
 from balbot.hil.build import build_emulator
+from balbot.hil.lockstep import Job, Scenario
 from balbot.hil.world import World
-from balbot.host import protocol as P
 
 pytestmark = pytest.mark.hil
 
@@ -45,13 +46,13 @@ def _drive_teleop(lib: Path, plant: dict[str, float], seed: int = 3) -> np.ndarr
 
 
 def test_one_library_serves_robots_that_differ_in_runtime_parameters() -> None:
-    a = batch.plant_library(NOMINAL, NOMINAL.with_overrides(PLANT))
-    b = batch.plant_library(NOMINAL, NOMINAL.with_overrides({"body_mass": 2.0}))
-    assert a == b == batch.plant_library(NOMINAL, NOMINAL)
+    a = library_cache.plant_library(NOMINAL, NOMINAL.with_overrides(PLANT))
+    b = library_cache.plant_library(NOMINAL, NOMINAL.with_overrides({"body_mass": 2.0}))
+    assert a == b == library_cache.plant_library(NOMINAL, NOMINAL)
 
 
 def test_the_runtime_vector_gives_the_world_of_the_values_compiled_in(tmp_path: Path) -> None:
-    runtime = batch.plant_library(NOMINAL, NOMINAL)
+    runtime = library_cache.plant_library(NOMINAL, NOMINAL)
     baked = build_emulator(NOMINAL, tmp_path, plant_robot=NOMINAL.with_overrides(PLANT),
                            baked_plant=True).path
     a, b = _drive_teleop(runtime, PLANT), _drive_teleop(baked, PLANT)
@@ -71,7 +72,7 @@ def test_battery_parameters_set_the_supply_as_the_battery_model_says() -> None:
     # open-circuit voltage less the board's own draw through the internal resistance,
     # V = V_oc - R_b I_0 = 11.0 - 0.4 * 0.5 = 10.8 V (hil/plant/battery.py); the servos'
     # Present Input Voltage (address 144, 0.1 V units) reads 108.
-    lib = batch.plant_library(NOMINAL, NOMINAL)
+    lib = library_cache.plant_library(NOMINAL, NOMINAL)
     pr = NOMINAL.with_overrides({"battery_voltage": 11.0, "battery_resistance": 0.4,
                                  "board_current": 0.5})
     w = World.create(NOMINAL, lib=lib, private=True, plant_robot=pr)
@@ -88,7 +89,7 @@ def test_the_imu_pitch_bias_shifts_what_the_imu_reports_by_itself() -> None:
     # ends at 1.28 s; Madgwick turns at <= 11.5 deg/s, so 1.5 deg takes ~0.13 s) the reported
     # pitch differs by the bias; the noise is the same draw, so only its nonlinear filtering
     # differs (0.05 deg)
-    lib = batch.plant_library(NOMINAL, NOMINAL)
+    lib = library_cache.plant_library(NOMINAL, NOMINAL)
     out = []
     for bias in (0.0, 1.5):
         w = World.create(NOMINAL, lib=lib, private=True, seed=2, record_every_us=5000,
@@ -123,7 +124,7 @@ def test_a_larger_wheel_carries_the_robot_further_than_its_odometry_believes() -
 def test_many_exchanges_in_one_call_are_those_exchanges_one_by_one() -> None:
     """emu_host_exchanges (the sweep's host loop) against emu_host_rx / emu_run_until /
     emu_host_tx called in turn on a second world with the same seed."""
-    lib = batch.plant_library(NOMINAL, NOMINAL)
+    lib = library_cache.plant_library(NOMINAL, NOMINAL)
     frames = [P.encode(P.ModeMsg(mode=P.Mode.BALANCE, controller=0), 0)] + [
         P.encode(P.HeartbeatMsg(host_time_ms=k), k & 0xFF) * (k % 3) for k in range(1, 80)]
     times = 2_000_000 + 20_000 * np.arange(1, 81, dtype=np.uint64)
@@ -136,7 +137,7 @@ def test_many_exchanges_in_one_call_are_those_exchanges_one_by_one() -> None:
         ref += one.host_tx()
         marks.append(len(ref))
     many = World.create(NOMINAL, lib=lib, private=True, seed=4, record_every_us=5000)
-    host = batch._Host(many)
+    host = lockstep.LockstepHost(many)
     blob = b"".join(frames)
     offsets = np.cumsum([0] + [len(f) for f in frames], dtype=np.uint32)
     host.exchanges(times[:40], blob, offsets[:41])

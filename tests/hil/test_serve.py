@@ -27,7 +27,7 @@ from balbot.host.link import Robot
 from tests.hil.harness import BOOT_US, TELEMETRY_PERIOD_US, Session
 
 pytestmark = pytest.mark.hil
-CLI = [sys.executable, "-m", "balbot.host.cli"]
+CLI = [sys.executable, "-m", "balbot.cli.main"]
 _TOML = tomllib.loads((Path(__file__).parents[2] / "codegen" / "robot.toml").read_text())
 #: robot.toml's k_alpha default, read from the file itself
 ROBOT_K_ALPHA = _TOML["gains"]["balance"]["k_alpha"]["value"]
@@ -237,7 +237,7 @@ def _track_through_serve(s: Session, tmp_path: Path, flood: bool) -> tuple[dict,
     import socket
     import time
 
-    from balbot.host import protocol as P
+    from balbot.common import protocol as P
 
     serve, banner = _start_serve(s)
     url = banner["listening"]

@@ -15,7 +15,7 @@ import tty
 from typing import Any
 
 from balbot.codegen import robot as robot_description
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 
 class FakeRobot:

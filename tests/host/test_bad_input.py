@@ -8,9 +8,9 @@ import os
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen.robot import load
 from balbot.hil import trajectories
-from balbot.host.cli import main
 
 SQUARE = "x,y\n0.5,0\n0.5,0.5\n0,0.5\n0,0\n"     # 0.5 m sides, turning radius 0.25/0.5
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from balbot.host.cli import main
+from balbot.cli.main import main
 
 
 class Reached(Exception):

@@ -5,7 +5,7 @@ truncation, oversized runs and resynchronisation."""
 from __future__ import annotations
 
 import numpy as np
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -8,10 +8,10 @@ import csv
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen.robot import load
+from balbot.common import protocol as P
 from balbot.host import link
-from balbot.host import protocol as P
-from balbot.host.cli import main
 
 from tests.host.fake_robot import FakeRobot
 
@@ -25,14 +25,14 @@ def run(capsys, *argv: str) -> tuple[int, str, str]:
 def test_ports_lists_and_marks_opencr(monkeypatch, capsys) -> None:
     monkeypatch.setattr(link, "list_ports", lambda: [
         link.PortInfo("/dev/ttyACM0", "OpenCR Virtual ComPort", 0x0483, 0x5740, "X", True)])
-    import balbot.host.commands.ports as ports_cmd
+    import balbot.cli.commands.ports as ports_cmd
     monkeypatch.setattr(ports_cmd, "list_ports", link.list_ports)
     code, out, _ = run(capsys, "ports")
     assert code == 0 and "/dev/ttyACM0" in out and "0483:5740" in out and "OpenCR" in out
 
 
 def test_ports_with_none_plugged_in_says_so(monkeypatch, capsys) -> None:
-    import balbot.host.commands.ports as ports_cmd
+    import balbot.cli.commands.ports as ports_cmd
     monkeypatch.setattr(ports_cmd, "list_ports", lambda: [])
     code, out, _ = run(capsys, "ports")
     assert code == 0 and "no serial ports found" in out
@@ -157,7 +157,7 @@ def test_plot_of_a_bad_file_is_one_clear_line(tmp_path: Path, capsys, content, m
 
 
 def test_live_view_shows_every_field_in_a_24_line_terminal() -> None:
-    from balbot.host.commands.telemetry import _view
+    from balbot.cli.commands.telemetry import _view
     from balbot.host.link import LinkStats
     from rich.console import Console
     tel = {**P.to_dict(P.TelemetryMsg(mode=1, faults=0x41)), "seq": 5, "host_time": 0.0,

@@ -1,7 +1,7 @@
 """The `balbot` command line offers every command the README names."""
 
 import pytest
-from balbot.host.cli import COMMANDS, build_parser, main
+from balbot.cli.main import COMMANDS, build_parser, main
 
 
 def test_every_command_is_registered_with_help():

@@ -14,9 +14,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen import robot as robot_description
-from balbot.host import protocol as P
-from balbot.host.cli import main
+from balbot.common import protocol as P
 from balbot.host.link import Robot
 
 from tests.host.fake_robot import FakeRobot
@@ -213,7 +213,7 @@ def test_dxl_info_id_out_of_range(capsys, dxl_id, text) -> None:
 
 def test_ports_lists_running_emulators_and_ignores_dead_ones(tmp_path: Path, monkeypatch,
                                                              capsys) -> None:
-    import balbot.host.commands.ports as ports_cmd
+    import balbot.cli.commands.ports as ports_cmd
     from balbot.hil import registry
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
     monkeypatch.setattr(ports_cmd, "list_ports", lambda: [])
@@ -318,7 +318,7 @@ def test_telemetry_duration_counts_robot_seconds(capsys) -> None:
 
 
 def test_live_view_fits_80_columns_with_angles_in_degrees() -> None:
-    from balbot.host.commands.telemetry import _columns, _view
+    from balbot.cli.commands.telemetry import _columns, _view
     from balbot.host.link import LinkStats
     from rich.console import Console
     tel = {**P.to_dict(P.TelemetryMsg(mode=1, faults=0x41, pitch=math.radians(10.0),
@@ -344,7 +344,7 @@ def test_info_json(capsys) -> None:
 
 
 def test_an_unexpected_exception_is_one_line_not_a_traceback(monkeypatch, capsys) -> None:
-    import balbot.host.commands.ports as ports_cmd
+    import balbot.cli.commands.ports as ports_cmd
 
     def broken(args):
         raise RuntimeError("wheel fell off")

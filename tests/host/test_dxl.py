@@ -8,9 +8,9 @@ import termios
 from collections.abc import Iterator
 
 import pytest
+from balbot.cli.main import main
 from balbot.hil.dxl_bus import Addr, DxlBus, Servo, open_pty
 from balbot.host import dxl
-from balbot.host.cli import main
 from balbot.host.errors import NoAnswerError, PortError
 from dynamixel_sdk import port_handler
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

@@ -20,13 +20,13 @@ from typing import Any
 
 import pytest
 import websockets
+from balbot.common import protocol as P
 from balbot.host import foxglove_guard as G
-from balbot.host import protocol as P
 from websockets.exceptions import InvalidStatus
 
 from tests.host.fake_robot import FakeRobot
 
-CLI = [sys.executable, "-m", "balbot.host.cli"]
+CLI = [sys.executable, "-m", "balbot.cli.main"]
 SUB = ["foxglove.sdk.v1"]
 GUARD_S = 30.0
 APP = "https://app.foxglove.dev"
@@ -434,7 +434,7 @@ def test_a_client_around_the_gate_cannot_set(capfd: pytest.CaptureFixture[str]) 
     browser can: a bad port) reads, but its sets are refused: only clients the gate
     claimed may set, and the gate checks the token."""
     import foxglove
-    from balbot.host.commands.serve import _Parameters
+    from balbot.cli.commands.serve import _Parameters
     from balbot.host.link import ParamInfo
     from foxglove.websocket import Capability
 

@@ -2,7 +2,7 @@
 `balbot calibrate` writes and `balbot param load` reads)."""
 
 import pytest
-from balbot.host.cli import main
+from balbot.cli.main import main
 
 
 def test_the_params_file_becomes_the_firmware_defaults(tmp_path, capsys):

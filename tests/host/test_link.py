@@ -8,8 +8,8 @@ import math
 
 import pytest
 import serial
+from balbot.common import protocol as P
 from balbot.host import link
-from balbot.host import protocol as P
 from balbot.host.errors import NoAnswerError, ParamError, PortError, SpecMismatchError
 from balbot.host.link import CommandRefused, Robot
 

@@ -11,10 +11,10 @@ import time
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
+from balbot.common import protocol as P
 from balbot.host import foxglove_channels as C
-from balbot.host import protocol as P
 from balbot.host import telemetry_io
-from balbot.host.cli import main
 from mcap.reader import make_reader
 
 from tests.host.fake_robot import FakeRobot

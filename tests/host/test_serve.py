@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host import server as server_mod
 from balbot.host.errors import PortError
 from balbot.host.link import Robot
@@ -186,7 +186,7 @@ def test_a_short_token_is_refused_at_start(fake: FakeRobot) -> None:
     with pytest.raises(BalbotError, match="the token has 15 characters; use at least 16"):
         Server(fake.port, listen=("127.0.0.1", 0), token="x" * 15)
     env = dict(os.environ, BALBOT_TOKEN="short")
-    r = subprocess.run([sys.executable, "-m", "balbot.host.cli", "serve", "--port",
+    r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
                         "/dev/null", "--listen", "0.0.0.0:0"], capture_output=True,
                        text=True, timeout=60, env=env)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
@@ -195,7 +195,7 @@ def test_a_short_token_is_refused_at_start(fake: FakeRobot) -> None:
 
 def test_the_token_comes_from_a_file_and_never_needs_the_command_line(
         fake: FakeRobot, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys) -> None:
-    from balbot.host.cli import main
+    from balbot.cli.main import main
 
     monkeypatch.delenv("BALBOT_TOKEN", raising=False)
     token_file = tmp_path / "token"
@@ -363,19 +363,19 @@ def test_track_that_loses_control_says_so_and_exits_1(tmp_path: Path) -> None:
 
     with ClockedRobot() as fake, Server(fake.port, listen=("127.0.0.1", 0),
                                         log=lambda _: None).start() as srv:
-        track = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "track", "--port",
+        track = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "track", "--port",
                                   srv.url, "--trajectory", "line", "--duration", "2000",
                                   "--timeout", "20"], stdout=subprocess.PIPE,
                                  stderr=subprocess.PIPE, text=True)
         try:
             _wait(lambda: fake.mode == P.Mode.TRACK or track.poll() is not None, 60.0)
-            refused = subprocess.run([sys.executable, "-m", "balbot.host.cli", "mode",
+            refused = subprocess.run([sys.executable, "-m", "balbot.cli.main", "mode",
                                       "teleop", "--port", srv.url, "--timeout", "20"],
                                      capture_output=True, text=True, timeout=120)
             assert refused.returncode == 2, refused.stderr
             assert "another client has control" in refused.stderr
             assert refused.stderr.count("\n") == 1 and fake.mode == P.Mode.TRACK
-            taken = subprocess.run([sys.executable, "-m", "balbot.host.cli",
+            taken = subprocess.run([sys.executable, "-m", "balbot.cli.main",
                                     "--take-control", "mode", "teleop", "--port", srv.url,
                                     "--timeout", "20"], capture_output=True, text=True,
                                    timeout=120)
@@ -393,7 +393,7 @@ def test_track_that_loses_control_says_so_and_exits_1(tmp_path: Path) -> None:
 
 def test_teleop_that_loses_control_exits_2_with_one_line(fake: FakeRobot,
                                                        served: Server) -> None:
-    teleop = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "teleop", "--port",
+    teleop = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "teleop", "--port",
                                served.url, "--rate", "20"], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -503,7 +503,7 @@ def test_over_tls_the_token_never_crosses_the_network_in_clear(
 
 def test_serve_tls_cert_end_to_end(fake: FakeRobot) -> None:
     token_env = {**os.environ, "BALBOT_TOKEN": TOKEN}
-    serve = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "serve", "--port",
+    serve = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
                               fake.port, "--listen", "127.0.0.1:0", "--tls-cert",
                               str(TLS_DIR / "cert.pem"), "--tls-key", str(TLS_DIR / "key.pem")],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -513,7 +513,7 @@ def test_serve_tls_cert_end_to_end(fake: FakeRobot) -> None:
         line = serve.stdout.readline()           # guarded by the pytest timeout
         assert line.startswith("listening: tls://127.0.0.1:"), serve.communicate()[1]
         url = line.split(": ", 1)[1].strip()
-        r = subprocess.run([sys.executable, "-m", "balbot.host.cli", "info", "--port", url,
+        r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "info", "--port", url,
                             "--json"], capture_output=True, text=True, timeout=60,
                            env={**token_env, "BALBOT_TLS_CA": str(TLS_DIR / "cert.pem")})
         assert r.returncode == 0, r.stderr
@@ -530,7 +530,7 @@ def test_serve_with_a_bad_tls_certificate_is_one_line(tmp_path: Path) -> None:
     for extra, want in ((["--tls-cert", str(bad)], "not a PEM certificate and matching key"),
                         (["--tls-cert", str(tmp_path / "none.pem")], "cannot read --tls-cert"),
                         (["--tls-key", str(bad)], "--tls-key needs --tls-cert")):
-        r = subprocess.run([sys.executable, "-m", "balbot.host.cli", "serve", "--port",
+        r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
                             "/dev/null", *extra], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
         assert want in r.stderr, r.stderr
@@ -560,7 +560,7 @@ def test_the_server_reconnects_when_the_board_comes_back(tmp_path: Path) -> None
 
 def test_listening_beyond_loopback_without_a_token_is_one_line() -> None:
     env = {k: v for k, v in os.environ.items() if k != "BALBOT_TOKEN"}
-    r = subprocess.run([sys.executable, "-m", "balbot.host.cli", "serve", "--port",
+    r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
                         "/dev/null", "--listen", "0.0.0.0:0"], capture_output=True,
                        text=True, timeout=60, env=env)
     assert r.returncode == 2
@@ -570,7 +570,7 @@ def test_listening_beyond_loopback_without_a_token_is_one_line() -> None:
 def test_track_through_serve_and_its_mcap_recording(tmp_path: Path) -> None:
     """`balbot track --port socket://...` behaves as on the serial port (the clocked fake
     robot of test_track), and its --record has every frame it received."""
-    from balbot.host.cli import main
+    from balbot.cli.main import main
     from mcap.reader import make_reader
 
     from tests.host.test_track import ClockedRobot, modes_sent
@@ -604,7 +604,7 @@ def test_serve_records_what_the_robot_sends(tmp_path: Path) -> None:
 
     out = tmp_path / "serve.mcap"
     with FakeRobot() as fake:
-        p = subprocess.Popen([sys.executable, "-m", "balbot.host.cli", "serve", "--port",
+        p = subprocess.Popen([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
                               fake.port, "--listen", "127.0.0.1:0", "--record", str(out)],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         assert p.stdout is not None
@@ -652,7 +652,7 @@ class _ParamRobot:
 
 def test_foxglove_parameters_are_read_only_beyond_loopback() -> None:
     import foxglove
-    from balbot.host.commands.serve import _Parameters
+    from balbot.cli.commands.serve import _Parameters
     from balbot.host.link import ParamInfo
 
     table = [ParamInfo(0, "k_alpha", 3.0, 0.0, 50.0)]
@@ -667,7 +667,7 @@ def test_foxglove_parameters_are_read_only_beyond_loopback() -> None:
 
 
 def test_flash_refuses_a_link_server_url(capsys) -> None:
-    from balbot.host.cli import main
+    from balbot.cli.main import main
 
     assert main(["flash", "--port", "socket://127.0.0.1:5790"]) == 2
     err = capsys.readouterr().err

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.host.fake_robot import FakeRobot
 
@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _balbot(*argv: str, stdin: int | None = None) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "balbot.host.cli", *argv], cwd=ROOT, stdin=stdin,
+    return subprocess.Popen([sys.executable, "-m", "balbot.cli.main", *argv], cwd=ROOT, stdin=stdin,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -11,9 +11,9 @@ import time
 from typing import Any
 
 import pytest
+from balbot.cli.main import main
 from balbot.codegen.robot import load
-from balbot.host import protocol as P
-from balbot.host.cli import main
+from balbot.common import protocol as P
 from balbot.host.teleop import (
     HELP,
     Limits,

@@ -10,12 +10,14 @@ import threading
 from typing import Any
 
 import pytest
-from balbot.hil import metrics
-from balbot.host import protocol as P
-from balbot.host.cli import main
+from balbot.cli.main import main
+from balbot.common import metrics
+from balbot.common import protocol as P
+from balbot.common.pacing import Pacer, from_pose
 from balbot.host.errors import NoAnswerError
 from balbot.host.link import Robot
-from balbot.host.track import Pacer, RobotClock, from_pose, track
+from balbot.host.robot_clock import RobotClock
+from balbot.host.track import track
 
 from tests.host.fake_robot import FakeRobot
 

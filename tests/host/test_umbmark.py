@@ -4,7 +4,7 @@ a differential robot whose true geometry differs from its odometry's."""
 import math
 
 import pytest
-from balbot.host.umbmark import Geometry, end_error, square_profile, umbmark, write_params
+from balbot.common.umbmark import Geometry, end_error, square_profile, umbmark, write_params
 
 NOMINAL = Geometry(0.1, 0.1, 0.1)
 

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import pytest
-from balbot.host.commands.calibrate import summary
+from balbot.cli.commands.calibrate import summary
 
 
 def test_the_summary_reads_the_result_by_hand_values() -> None:
@@ -27,7 +27,7 @@ def test_tunes_progress_bar_counts_trials_not_a_sweep(monkeypatch) -> None:
     import io
     import sys
 
-    from balbot.host.commands.sweep import progress
+    from balbot.cli.commands.sweep import progress
 
     class Tty(io.StringIO):
         def isatty(self) -> bool:
@@ -47,8 +47,8 @@ def test_tune_names_its_bar_tune(monkeypatch, tmp_path) -> None:
     """The label tune hands to the bar (the engine and the bar stubbed: no run starts)."""
     import contextlib
 
-    import balbot.host.commands.sweep as sweep
-    from balbot.host.cli import main
+    import balbot.cli.commands.sweep as sweep
+    from balbot.cli.main import main
 
     seen: list[tuple] = []
 
@@ -79,7 +79,7 @@ def test_casadis_numpy_notice_is_hidden_and_nothing_else() -> None:
 
     import casadi as ca
     import numpy as np
-    from balbot.host.cli import quiet_casadi_notice
+    from balbot.cli.main import quiet_casadi_notice
 
     with warnings.catch_warnings(record=True) as seen:
         warnings.simplefilter("always")
@@ -106,7 +106,7 @@ def test_help_offers_only_the_engines_that_are_built_in(capsys, command: str) ->
     local and dask)."""
     import re
 
-    from balbot.host.cli import main
+    from balbot.cli.main import main
 
     with pytest.raises(SystemExit) as exc:
         main([command, "--help"])

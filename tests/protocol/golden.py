@@ -25,6 +25,6 @@ GOLDEN: list[tuple[str, int, dict, str]] = [
 ]
 
 if __name__ == "__main__":
-    from balbot.host import protocol as P
+    from balbot.common import protocol as P
     for name, seq, fields, _ in GOLDEN:
         print(name, seq, P.encode(P.BY_NAME[name](**fields), seq).hex())

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from balbot.codegen.protocol.model import Field
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from hypothesis import strategies as st
 
 _INT_RANGES = {"u8": (0, 0xFF), "i8": (-0x80, 0x7F), "u16": (0, 0xFFFF),

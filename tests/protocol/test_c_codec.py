@@ -15,7 +15,7 @@ from typing import Any
 import jinja2
 import pytest
 from balbot.codegen import protocol
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.firmware.build import require_tool
 from tests.protocol.golden import GOLDEN

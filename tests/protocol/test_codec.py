@@ -7,7 +7,7 @@ import struct
 
 import pytest
 from balbot.codegen.protocol.model import cobs_max_len
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from hypothesis import given, settings
 from hypothesis import strategies as st
 

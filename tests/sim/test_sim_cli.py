@@ -3,7 +3,7 @@
 import json
 
 import pytest
-from balbot.host.cli import main
+from balbot.cli.main import main
 
 
 def test_sim_writes_metrics_json_and_plot(tmp_path, capsys):

@@ -8,7 +8,7 @@ import math
 import tomllib
 
 import pytest
-from balbot.host.cli import main
+from balbot.cli.main import main
 
 from balbot.paths import PACKAGE_ROOT
 

@@ -1,4 +1,4 @@
-"""hil/metrics.py's step-response figures against step responses solved by hand."""
+"""common/metrics.py's step-response figures against step responses solved by hand."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from balbot.hil.metrics import rate_errors, step_response
+from balbot.common.metrics import rate_errors, step_response
 
 DT = 1e-4          # fine samples: the interpolated crossings are then exact to ~DT
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 from balbot.codegen.robot import load
-from balbot.hil import metrics
+from balbot.common import metrics
 from balbot.hil.trajectories import TrajectoryError, make
 
 

@@ -7,7 +7,8 @@ import math
 
 import pytest
 from balbot.codegen.robot import RobotDescriptionError
-from balbot.hil.batch import Job, Scenario, run_one
+from balbot.hil.batch import run_one
+from balbot.hil.lockstep import Job, Scenario
 
 pytestmark = pytest.mark.hil
 

@@ -12,7 +12,7 @@ import pytest
 from balbot.codegen.robot import load
 from balbot.hil.batch import run_one
 from balbot.hil.sweep import calibration, replay_command, run_sweep
-from balbot.hil.sweep.engines import LocalEngine
+from balbot.hil.sweep.engines import InProcess, LocalEngine
 from balbot.hil.sweep.spec import SpecError, parse_spec
 
 pytestmark = pytest.mark.hil
@@ -30,7 +30,7 @@ def _spec(calibrate: bool, robots: int = 1, **extra: Any) -> Any:
     }, Path("cal.toml"))
 
 
-class Counting(calibration.InProcess):
+class Counting(InProcess):
     def __init__(self) -> None:
         self.jobs: list[Any] = []
 
@@ -71,7 +71,7 @@ def test_the_calibrated_sweep_drives_the_circle_within_a_centimetre() -> None:
     calibrated once, and a second sweep of the same robots (the LQR comparison, a tune
     trial) reuses it."""
     calibration._CACHE.clear()
-    raw = run_sweep(_spec(False), calibration.InProcess())[0]
+    raw = run_sweep(_spec(False), InProcess())[0]
     assert raw["odometry_position_error_m"] < 0.01 < 0.05 < raw["final_position_error_m"]
     eng = Counting()
     spec = _spec(True, robots=2)
@@ -97,7 +97,7 @@ def test_the_local_pool_calibrates_as_in_process() -> None:
     calibration._CACHE.clear()
     spec = _spec(True, robots=2)
     jobs = spec.jobs()
-    here = calibration.calibrations(jobs, calibration.InProcess(), 120.0, 0)
+    here = calibration.calibrations(jobs, InProcess(), 120.0, 0)
     calibration._CACHE.clear()
     with LocalEngine(2) as eng:
         pool = calibration.calibrations(jobs, eng, 120.0, 0)

@@ -38,7 +38,7 @@ tyre_wear = { dist = "uniform", low = 0.0, high = 1.0 }   # no plant has it (tes
 
 
 def balbot(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "balbot.host.cli", *args],
+    return subprocess.run([sys.executable, "-m", "balbot.cli.main", *args],
                           capture_output=True, text=True, timeout=600)
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from balbot.hil.batch import Job, Scenario
+from balbot.hil.lockstep import Job, Scenario
 from balbot.hil.sweep import run_sweep
 from balbot.hil.sweep.engines import DaskEngine, LocalEngine
 from balbot.hil.sweep.spec import parse_spec

@@ -8,10 +8,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from balbot.cli.main import main
 from balbot.hil.sweep import run_sweep
 from balbot.hil.sweep.engines import LocalEngine
 from balbot.hil.sweep.spec import load_spec
-from balbot.host.cli import main
 
 pytestmark = pytest.mark.hil
 

@@ -41,7 +41,7 @@ STEP_KEYS = ("rise_time_s", "overshoot_pct", "settling_time_s", "steady_state_er
 
 
 def balbot(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "balbot.host.cli", *args],
+    return subprocess.run([sys.executable, "-m", "balbot.cli.main", *args],
                           capture_output=True, text=True, timeout=600)
 
 

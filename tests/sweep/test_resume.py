@@ -39,7 +39,7 @@ RUNS = 8
 
 
 def _cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "balbot.host.cli", "sweep", *args, "--workers", "1"]
+    return [sys.executable, "-m", "balbot.cli.main", "sweep", *args, "--workers", "1"]
 
 
 def _same(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:

@@ -6,9 +6,9 @@ import tomllib
 from pathlib import Path
 
 import pytest
+from balbot.cli.commands.tune import objective_value, search_space, write_params
 from balbot.codegen.robot import load
 from balbot.hil.sweep.spec import parse_spec
-from balbot.host.commands.tune import objective_value, search_space, write_params
 
 BASE = {"sweep": {"robots": 2}, "scenario": [{"name": "c", "trajectory": "circle"}]}
 

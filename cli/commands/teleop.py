@@ -11,10 +11,10 @@ import shutil
 import sys
 import time
 
+from balbot.cli.commands.info import add_port_arguments
+from balbot.cli.commands.telemetry import add_record_argument
 from balbot.codegen import robot as robot_description
 from balbot.host import teleop
-from balbot.host.commands.info import add_port_arguments
-from balbot.host.commands.telemetry import add_record_argument
 from balbot.host.errors import BalbotError
 from balbot.host.link import Robot, default_port
 from balbot.host.recording import check_writable, recording

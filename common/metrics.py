@@ -5,10 +5,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["compute", "KEYS", "ODOMETRY_KEYS", "FINAL_WINDOW_S", "STEP_KEYS", "RATE_KEYS",
+__all__ = ["compute", "FALL_DEG", "KEYS", "ODOMETRY_KEYS", "FINAL_WINDOW_S", "STEP_KEYS",
+           "RATE_KEYS",
            "step_response", "rate_errors", "final_window"]
 
 FINAL_WINDOW_S = 10.0
+#: A run has fallen once |pitch| passes this (sim, track, sweep rows, calibration alike).
+FALL_DEG = 45.0
 KEYS = ("fell", "max_pitch_deg", "final_pitch_deg", "final_position_error_m",
         "final_heading_error_deg", "max_roll_deg")
 # What the robot believes (its odometry pose against the reference), beside the true errors
@@ -17,7 +20,7 @@ ODOMETRY_KEYS = ("odometry_position_error_m", "odometry_heading_error_deg")
 
 
 def compute(t, pitch, roll, x, y, theta, x_ref, y_ref, theta_ref, *,
-            fall_deg: float = 45.0, window: float = FINAL_WINDOW_S) -> dict[str, float | bool]:
+            fall_deg: float = FALL_DEG, window: float = FINAL_WINDOW_S) -> dict[str, float | bool]:
     """Angles in rad, positions in m, ``t`` in s (any origin).
 
     ``final_*`` are over the last ``window`` seconds: mean |pitch|, RMS position error, RMS

@@ -1,6 +1,6 @@
 """The host's protocol codec, built from the same model as the firmware's C codec.
 
-    from balbot.host import protocol as P
+    from balbot.common import protocol as P
     frame = P.encode(P.SetpointMsg(v=0.2, w=0.0, knee_height=0.0), seq=7)   # bytes on the wire
     dec = P.Decoder()
     for f in dec.feed(data):          # any chunking; garbage, truncation, bit flips survived

@@ -12,9 +12,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from balbot.host import protocol as P
+from balbot.cli.commands.info import add_port_arguments, positive_float
+from balbot.common import protocol as P
 from balbot.host.checks import positive_int
-from balbot.host.commands.info import add_port_arguments, positive_float
 from balbot.host.link import LinkStats, Robot, default_port
 from balbot.host.recording import attach, check_writable
 from balbot.host.robot_clock import RobotClock

@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import argparse
 
-from balbot.host import protocol as P
-from balbot.host.commands.info import add_port_arguments
+from balbot.cli.commands.info import add_port_arguments
+from balbot.common import protocol as P
 from balbot.host.errors import BalbotError
 from balbot.host.link import Robot, default_port
 

@@ -132,9 +132,10 @@ def worst_series(spec: Any, rows: list[dict[str, Any]], params: dict[str, float]
     jobs = spec.jobs(params)
     if spec.calibrate:          # the calibrated geometry of each robot (cached by run_sweep)
         from balbot.hil.sweep import calibration
+        from balbot.hil.sweep.engines import InProcess
 
         jobs = calibration.apply(jobs, calibration.calibrations(
-            jobs, calibration.InProcess(), spec.time_limit_s, spec.retries))
+            jobs, InProcess(), spec.time_limit_s, spec.retries))
     # the worst track run (the step scenarios get their own plots: step_series)
     track = {sc.name for sc in spec.scenarios if sc.kind == "track"}
     pool = [i for i in range(len(rows)) if rows[i]["scenario"] in track] or range(len(rows))

@@ -1,4 +1,4 @@
-"""`balbot` command line: a thin layer; each subcommand lives in host/commands/<name>.py
+"""`balbot` command line: a thin layer; each subcommand lives in cli/commands/<name>.py
 with ``add_parser(subparsers)`` that sets ``func(args) -> int``."""
 
 from __future__ import annotations
@@ -70,7 +70,7 @@ class _Parser(argparse.ArgumentParser):
 def _version() -> str:
     """The package version and the protocol spec hash (a host and a board built from
     different specs refuse each other at the handshake, so both are worth knowing)."""
-    from balbot.host.protocol import PROTOCOL_VERSION, SPEC_HASH
+    from balbot.common.protocol import PROTOCOL_VERSION, SPEC_HASH
 
     import balbot
 
@@ -96,7 +96,7 @@ def build_parser() -> argparse.ArgumentParser:
                                 parser_class=_Parser)
     for name in COMMANDS:
         module = name.replace("-", "_")
-        importlib.import_module(f"balbot.host.commands.{module}").add_parser(sub)
+        importlib.import_module(f"balbot.cli.commands.{module}").add_parser(sub)
     return parser
 
 

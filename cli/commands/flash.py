@@ -29,8 +29,8 @@ import shutil
 import subprocess
 from pathlib import Path
 
+from balbot.cli.commands.gen import add_robot_arguments, load_robot
 from balbot.codegen import opencr_build
-from balbot.host.commands.gen import add_robot_arguments, load_robot
 from balbot.host.errors import BalbotError, PortError
 
 __all__ = ["add_parser", "run", "FQBN", "CORE", "INDEX_URL", "find_arduino_cli",

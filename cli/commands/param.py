@@ -19,11 +19,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from balbot.cli.commands.info import add_port_arguments
 from balbot.codegen import robot as robot_description
+from balbot.common import protocol as P
 from balbot.host import param_file
-from balbot.host import protocol as P
 from balbot.host.checks import writable_file
-from balbot.host.commands.info import add_port_arguments
 from balbot.host.errors import BalbotError, ParamError
 from balbot.host.link import CommandRefused, ParamInfo, Robot, default_port
 from rich.console import Console

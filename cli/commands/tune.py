@@ -25,7 +25,7 @@ DEFAULT_FACTOR = 3.0
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from balbot.host.commands.sweep import add_engine_arguments
+    from balbot.cli.commands.sweep import add_engine_arguments
 
     p = sub.add_parser("tune", help="search the live gains for the best sweep result",
                        description=__doc__)
@@ -69,9 +69,9 @@ def run(args: argparse.Namespace) -> int:
         import optuna
     except ImportError:
         raise BalbotError("balbot tune needs optuna: pip install optuna") from None
+    from balbot.cli.commands.sweep import engine, load, progress
     from balbot.codegen.robot import load as load_robot
     from balbot.hil.sweep import run_sweep, score
-    from balbot.host.commands.sweep import engine, load, progress
 
     if args.trials < 1:
         raise BalbotError("--trials must be at least 1")

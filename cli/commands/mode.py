@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 
-from balbot.host import protocol as P
-from balbot.host.commands.info import add_port_arguments
+from balbot.cli.commands.info import add_port_arguments
+from balbot.common import protocol as P
 from balbot.host.link import CommandRefused, Robot, default_port
 
 MODES = tuple(v.name for v in P.SPEC.enums["mode"].values)

@@ -22,8 +22,8 @@ import threading
 import time
 from typing import Any
 
-from balbot.host.commands.info import positive_float
-from balbot.host.commands.telemetry import add_record_argument
+from balbot.cli.commands.info import positive_float
+from balbot.cli.commands.telemetry import add_record_argument
 from balbot.host.errors import BalbotError, NoAnswerError, SpecMismatchError
 
 FOXGLOVE_DEFAULT = "127.0.0.1:8765"
@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     from balbot.host.server import DEFAULT_LISTEN, Server, is_loopback, parse_address
 
     listen = parse_address(args.listen, DEFAULT_LISTEN[1])
-    from balbot.host.cli import read_token_file
+    from balbot.cli.main import read_token_file
     from balbot.host.server import check_token
 
     if args.token and not args.token_file:

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from balbot.host.commands.info import add_port_arguments
+from balbot.cli.commands.info import add_port_arguments
 from balbot.host.errors import BalbotError
 
 __all__ = ["add_parser", "run"]
@@ -101,17 +101,17 @@ def _drive(robot: Any, rows: list[tuple[float, float, float]], tmp: Path, name: 
 
 def _rest_pose(robot: Any, args: argparse.Namespace, steps: _Steps | None = None
                ) -> tuple[float, float, float]:
-    """The odometry pose once the robot has stopped (host/umbmark.py REST_*: it may still be
+    """The odometry pose once the robot has stopped (common/umbmark.py REST_*: it may still be
     catching up with the end of its profile), by the robot's clock."""
-    from balbot.host.track import _batch
-    from balbot.host.umbmark import REST_MAX_S, REST_WINDOW_S, at_rest
+    from balbot.common.umbmark import REST_MAX_S, REST_WINDOW_S, at_rest
+    from balbot.host.track import drain_telemetry
 
     def age_ms(a: dict[str, Any], b: dict[str, Any]) -> int:
         return (b["t_ms"] - a["t_ms"]) % (1 << 32)
 
-    first = mark = tel = _batch(robot, max(args.timeout, 1.0))[-1]
+    first = mark = tel = drain_telemetry(robot, max(args.timeout, 1.0))[-1]
     while age_ms(first, tel) < 1000 * REST_MAX_S:
-        tel = _batch(robot, max(args.timeout, 1.0))[-1]
+        tel = drain_telemetry(robot, max(args.timeout, 1.0))[-1]
         if age_ms(mark, tel) >= 1000 * REST_WINDOW_S:
             if at_rest((mark["x"], mark["y"]), (tel["x"], tel["y"])):
                 break
@@ -127,9 +127,8 @@ def _pose(truth: Any) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from balbot.host.commands.track import open_truth
-    from balbot.host.link import Robot, default_port
-    from balbot.host.umbmark import (
+    from balbot.cli.commands.track import open_truth
+    from balbot.common.umbmark import (
         PARAM_NAMES,
         Geometry,
         end_error,
@@ -137,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         umbmark,
         write_params,
     )
+    from balbot.host.link import Robot, default_port
 
     for name in ("side", "speed", "turn_rate"):
         v = getattr(args, name)
@@ -248,7 +248,7 @@ def summary(report: dict[str, Any], before: dict[str, float]) -> str:
 
 
 def _batch_pose(robot: Any, args: argparse.Namespace) -> tuple[float, float, float]:
-    from balbot.host.track import _batch
+    from balbot.host.track import drain_telemetry
 
-    tel = _batch(robot, max(args.timeout, 1.0))[-1]
+    tel = drain_telemetry(robot, max(args.timeout, 1.0))[-1]
     return tel["x"], tel["y"], tel["theta"]

@@ -9,11 +9,11 @@ import math
 import sys
 from pathlib import Path
 
+from balbot.cli.commands.info import add_port_arguments
+from balbot.cli.commands.sim import check_trajectory
+from balbot.cli.commands.telemetry import add_record_argument
 from balbot.host import jsonout
 from balbot.host.checks import writable_file
-from balbot.host.commands.info import add_port_arguments
-from balbot.host.commands.sim import check_trajectory
-from balbot.host.commands.telemetry import add_record_argument
 from balbot.host.errors import BalbotError
 
 
@@ -46,10 +46,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from balbot.codegen.robot import load
+    from balbot.common.pacing import ROBOT_QUEUE_POINTS, max_lookahead
     from balbot.hil.trajectories import TrajectoryError, make
     from balbot.host.link import Robot, default_port
     from balbot.host.recording import check_writable, recording
-    from balbot.host.track import ROBOT_QUEUE_POINTS, max_lookahead, track
+    from balbot.host.track import track
 
     if not (args.duration > 0 and math.isfinite(args.duration)):    # nan fails `> 0`
         raise BalbotError("--duration must be a positive finite number of seconds")

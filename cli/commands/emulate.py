@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from balbot.host.commands.gen import add_robot_arguments, load_robot
+from balbot.cli.commands.gen import add_robot_arguments, load_robot
 from balbot.host.errors import BalbotError
 
 __all__ = ["add_parser", "run"]

@@ -7,7 +7,7 @@ import json
 import math
 
 from balbot.codegen import robot as robot_description
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 from balbot.host.link import Robot, default_port
 from rich.console import Console
 from rich.table import Table

@@ -1,0 +1,3 @@
+from balbot.cli.main import main
+
+raise SystemExit(main())
