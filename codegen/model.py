@@ -153,7 +153,7 @@ def _lagrangian(robot: Robot, friction: bool, rotor: bool) -> _Lagrangian:
     psid, thd, phLd, phRd = (qd[i] for i in range(2, 6))
 
     # Body CoM and wheel centres (axle at constant height R: flat ground for the sagittal
-    # dynamics; ground steps only roll the body, see hil.plant_model).
+    # dynamics; ground steps only roll the body, see hil.plant).
     p_b = ca.vertcat(x + L * ca.sin(th) * ca.cos(psi), y + L * ca.sin(th) * ca.sin(psi),
                      L * ca.cos(th))
     p_wl = ca.vertcat(x - b * ca.sin(psi), y + b * ca.cos(psi), 0)

@@ -1,6 +1,6 @@
 """Python backend: message dataclasses, enums and constants (balbot_proto.py).
 
-host/protocol.py loads this module straight from the model (:func:`load_module`), so the
+common/protocol.py loads this module straight from the model (:func:`load_module`), so the
 host never needs a generation step; :func:`generate` writes the same text to a file for
 use outside this repository and for inspection.
 """

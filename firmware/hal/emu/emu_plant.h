@@ -1,8 +1,10 @@
-/* The simulated robot as generated from hil/plant_model.py (CasADi -> C, double), behind a
+/* The simulated robot as generated from hil/plant/__init__.py (CasADi -> C, double), behind a
  * fixed interface. hil/build.py renders the glue (emu_plant_glue.c) that implements this over
  * whatever symbol names codegen/c_backend.py produced. Each returns 0 on success. */
 #ifndef BALBOT_EMU_PLANT_H
 #define BALBOT_EMU_PLANT_H
+
+#include "emu.h" /* EMU_TRUTH_N */
 
 #define EMU_PLANT_NU 4
 #define EMU_PLANT_ND 6 /* step L, step R, push, torque enable L, R, battery open-circuit V */
@@ -29,7 +31,7 @@ int emu_plant_sensors(const double *x, const double *u, const double *d, const d
                       const double *p, double imu[5], double wheel_vel[2],
                       double wheel_ticks[2], double knee_ticks[2]);
 int emu_plant_truth(const double *x, const double *u, const double *d, const double *p,
-                    double truth[8]);
+                    double truth[EMU_TRUTH_N]);
 /* The supply voltage the servos and the board's battery reading see (sagging under load). */
 int emu_plant_supply(const double *x, const double *u, const double *d, const double *p,
                      double supply_v[1]);
