@@ -9,7 +9,7 @@ PORT   ?= /dev/ttyACM0
 CONSTRAINTS ?=
 PIP_C  := $(if $(CONSTRAINTS),-c $(abspath $(CONSTRAINTS)))
 
-.PHONY: all sim paper test bench firmware target-check flash emulate fuzz lint clean wheel-check
+.PHONY: all sim paper test bench firmware protocol target-check flash emulate fuzz lint clean wheel-check
 
 all: test
 
@@ -39,6 +39,12 @@ bench: $(VENV)/.installed
 
 firmware: $(VENV)/.installed
 	$(BALBOT) gen --out $(BUILD)/firmware
+
+# After an edit of codegen/protocol.toml: render the Python codec's message module again
+# (common/protocol_messages.py; the C side is rendered into build/ by every build).
+protocol: $(VENV)/.installed
+	$(PY) -c "from balbot.codegen import protocol; from balbot.codegen.protocol.emit_py \
+	import write_module; print(write_module(protocol.load()))"
 
 target-check: $(VENV)/.installed
 	$(PY) -m pytest -q -m target

@@ -111,7 +111,7 @@ def _signals_as_interrupt(caught: list[int]) -> Iterator[None]:
     """While inside: the first of STOP_SIGNALS raises KeyboardInterrupt (its number goes to
     ``caught``); later ones are ignored so they cannot break the cleanup (a supervisor's
     SIGKILL still ends a cleanup that hangs). The previous handlers are restored after."""
-    def handler(signum: int, frame: object) -> None:
+    def handler(signum: int, _frame: object) -> None:
         if caught:
             return
         caught.append(signum)

@@ -7,9 +7,10 @@
         f.seq, f.msg                  # f.msg is a *Msg dataclass (TelemetryMsg, AckMsg, ...)
     dec.stats                         # frames, crc_errors, oversized, malformed, unknown_id
 
-Layouts (message classes, enums, ids, CRC_EXTRA) come from codegen/protocol.toml via
-codegen.protocol.emit_py; only the framing (COBS, CRC, delimiter) is written here, and it
-mirrors the C template byte for byte (tests/protocol check both against golden frames).
+Layouts (message classes, enums, ids, CRC_EXTRA) come from codegen/protocol.toml, rendered
+by codegen.protocol.emit_py into common/protocol_messages.py (``make protocol``); only the
+framing (COBS, CRC, delimiter) is written here, and it mirrors the C template byte for byte
+(tests/protocol check both against golden frames).
 """
 
 from __future__ import annotations
@@ -19,33 +20,33 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from balbot.codegen import protocol as _spec
-from balbot.codegen.protocol import emit_py as _emit_py
 from balbot.codegen.protocol.model import crc16
+from balbot.common import protocol_messages as _gen
+from balbot.common.protocol_messages import *  # noqa: F403  (HelloMsg, TelemetryMsg, Mode, ...)
+from balbot.common.protocol_messages import (
+    MAX_FRAME,
+    MAX_RAW,
+    MESSAGES,
+    PROTOCOL_VERSION,
+    SPEC_HASH,
+    Fault,
+    Mode,
+    NackCode,
+)
 
 SPEC = _spec.load()
-_gen = _emit_py.load_module(SPEC, "balbot.host._balbot_proto")
+if _gen.SOURCE_SHA256 != SPEC.source_sha256:
+    raise ImportError("common/protocol_messages.py was rendered from another "
+                      "codegen/protocol.toml: run `make protocol` to render it again")
 
-PROTOCOL_VERSION: int = _gen.PROTOCOL_VERSION
-SPEC_HASH: int = _gen.SPEC_HASH
-MAX_RAW: int = _gen.MAX_RAW
-MAX_FRAME: int = _gen.MAX_FRAME
-MESSAGES: dict[int, type] = _gen.MESSAGES
 BY_NAME: dict[str, type] = {cls.NAME: cls for cls in MESSAGES.values()}
 ENUMS: dict[str, type] = {e.name: getattr(_gen, e.class_name) for e in SPEC.enums.values()}
 
-# Re-export the generated classes (HelloMsg, TelemetryMsg, Mode, Fault, NackCode, ...).
-globals().update({cls.__name__: cls for cls in MESSAGES.values()})
-globals().update({cls.__name__: cls for cls in ENUMS.values()})
-Mode = ENUMS["mode"]
-Fault = ENUMS["fault"]
-NackCode = ENUMS["nack_code"]
-
-__all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MESSAGES", "BY_NAME",
+__all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MAX_RAW", "MESSAGES", "BY_NAME",
            "ENUMS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
            "encode", "encode_payload", "decode_raw", "cobs_encode", "cobs_decode", "crc16",
            "frame_crc", "fault_names", "enum_name", "to_dict", "FrameError",
-           "decode_batch", "Batch", "record_dtype", "encode_many",
-           *(cls.__name__ for cls in MESSAGES.values())]
+           "decode_batch", "Batch", "record_dtype", "encode_many", *_gen.__all__]
 
 
 class FrameError(ValueError):

@@ -118,7 +118,7 @@ class _PortHandler(PortHandler):
     """PortHandler that locks the port (pyserial ``exclusive``), so a second program
     on the same port is reported as busy instead of garbling both sessions."""
 
-    def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802 (SDK's name)
+    def setupPort(self, cflag_baud: int) -> bool:  # noqa: N802, ARG002 (SDK's name)
         if self.is_open:
             self.closePort()
         self.ser = serial.Serial(port=self.port_name, baudrate=self.baudrate,

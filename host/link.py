@@ -433,7 +433,7 @@ class Robot:
         defaults|stored), what its EEPROM holds (state), modified since."""
         self._discard(lambda f: f.name == "param_store")
         frame = self._request(P.ParamStoreGetMsg(reserved=0),
-                              lambda f, seqs: f.name == "param_store", timeout)
+                              lambda f, _seqs: f.name == "param_store", timeout)
         if frame is None:
             raise NoAnswerError(f"{self.name}: no answer to param_store_get within "
                                 f"{timeout:g} s")

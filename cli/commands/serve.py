@@ -115,7 +115,7 @@ class _Parameters:
         if self.channel is not None:
             self.channel.log({n: float(p.value) for n, p in self.values.items()})
 
-    def on_subscribe(self, client: Any, channel: Any) -> None:
+    def on_subscribe(self, client: Any, channel: Any) -> None:  # noqa: ARG002 (SDK listener)
         if channel.topic == PARAMETERS_TOPIC:
             self.publish_table()
 
@@ -127,7 +127,8 @@ class _Parameters:
         return foxglove.Parameter(name, value=float(self.values[name].value))
 
     def on_get_parameters(self, client: Any, param_names: list[str],
-                          request_id: str | None = None) -> list[Any]:
+                          request_id: str | None = None,  # noqa: ARG002 (SDK listener)
+                          ) -> list[Any]:
         if param_names == [CLAIM]:
             with self._lock:
                 if request_id in self._claims:
@@ -138,7 +139,7 @@ class _Parameters:
         return [self._param(n) for n in names if n in self.values]
 
     def on_set_parameters(self, client: Any, parameters: list[Any],
-                          request_id: str | None = None) -> list[Any]:
+                          request_id: str | None = None) -> list[Any]:  # noqa: ARG002
         from balbot.host.param_file import parse_value
 
         out = []

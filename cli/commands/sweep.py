@@ -150,7 +150,7 @@ def worst_series(spec: Any, rows: list[dict[str, Any]], params: dict[str, float]
             series["title"] = (f"worst run: robot {rows[worst]['robot']}, "
                                f"{rows[worst]['scenario']}")
         return series
-    except Exception as exc:           # the report goes out without the plot
+    except Exception as exc:  # noqa: BLE001 - the report goes out without the plot
         print(f"note: the worst run could not be replayed for its plot ({exc})",
               file=sys.stderr)
         return None
@@ -263,7 +263,7 @@ def step_series(spec: Any, rows: list[dict[str, Any]], params: dict[str, float] 
         try:
             res = run_one(replace(replay_job(spec, rows[worst], params), series=True))
             out[sc.name] = (worst, res["series"])
-        except Exception as exc:            # the report goes out without that plot
+        except Exception as exc:  # noqa: BLE001 - the report goes out without that plot
             print(f"note: {sc.name}: the worst run could not be replayed for its plot "
                   f"({exc})", file=sys.stderr)
     return out

@@ -1,20 +1,23 @@
 """Python backend: message dataclasses, enums and constants (balbot_proto.py).
 
-common/protocol.py loads this module straight from the model (:func:`load_module`), so the
-host never needs a generation step; :func:`generate` writes the same text to a file for
-use outside this repository and for inspection.
+The package carries the rendered module as common/protocol_messages.py (:data:`MODULE`,
+written by :func:`write_module`, ``make protocol``), so editors and type checkers see
+``TelemetryMsg`` and its fields; common/protocol.py refuses a copy rendered from another
+spec file (tests/protocol check it is the render of today's spec). :func:`generate`
+writes the same text anywhere (use outside this repository, inspection).
 """
 
 from __future__ import annotations
 
-import sys
-import types
 from pathlib import Path
 
 from balbot.codegen.protocol.model import Protocol
 from balbot.codegen.protocol.render import environment, source_name, write
 
-__all__ = ["generate", "render", "load_module"]
+__all__ = ["generate", "render", "write_module", "MODULE"]
+
+#: Where the package keeps the rendered module (imported as balbot.common.protocol_messages).
+MODULE = Path(__file__).resolve().parents[2] / "common" / "protocol_messages.py"
 
 
 def render(model: Protocol) -> str:
@@ -26,11 +29,6 @@ def generate(model: Protocol, outdir: Path) -> list[Path]:
     return [write(Path(outdir) / "balbot_proto.py", render(model))]
 
 
-def load_module(model: Protocol, name: str = "balbot_proto_generated") -> types.ModuleType:
-    """Render and import the generated module in memory (registered in sys.modules,
-    which dataclasses need)."""
-    module = types.ModuleType(name)
-    module.__file__ = f"<generated from {source_name(model)}>"
-    sys.modules[name] = module
-    exec(compile(render(model), module.__file__, "exec"), module.__dict__)  # noqa: S102
-    return module
+def write_module(model: Protocol, path: Path = MODULE) -> Path:
+    """Render ``model`` into the package's module (``make protocol``)."""
+    return write(Path(path), render(model))

@@ -68,8 +68,9 @@ def true_geometry(plant: Robot) -> Geometry:
 
 
 @functools.lru_cache(maxsize=8)
-def _profile(rows: tuple[tuple[float, float, float], ...], nominal_digest: str) -> Any:
-    """The (t, v, w) profile as the CLI builds it: a CSV file through hil/trajectories."""
+def _profile(rows: tuple[tuple[float, float, float], ...], _nominal_digest: str) -> Any:
+    """The (t, v, w) profile as the CLI builds it: a CSV file through hil/trajectories
+    (``_nominal_digest``: only the cache's key, as the profile depends on the robot)."""
     from balbot.codegen.robot import load
     from balbot.hil.trajectories import make
 

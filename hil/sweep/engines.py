@@ -59,13 +59,14 @@ def execute(runner: Runner, job: Job, timeout: float, retries: int) -> dict[str,
 class InProcess:
     """An engine that runs jobs here, one after another (replays, tests)."""
 
-    def run(self, jobs: list[Job], timeout: float, retries: int, on_done: Any = None
-            ) -> list[dict[str, Any]]:
+    # timeout, retries, on_done: the engines' interface; runs here are not timed or retried
+    def run(self, jobs: list[Job], timeout: float, retries: int,  # noqa: ARG002
+            on_done: Any = None) -> list[dict[str, Any]]:  # noqa: ARG002
         rows = []
         for j in jobs:
             try:
                 row = {**run_one(j), "status": "ok"}
-            except Exception as exc:       # as engines.execute reports a run's error
+            except Exception as exc:  # noqa: BLE001 - as execute() reports a run's error
                 row = {"status": f"error: {exc}"}
             rows.append({**row, "attempts": 1})
         return rows
@@ -105,7 +106,7 @@ class LocalEngine:
                     if on_done:
                         with lock:
                             on_done(i, row)
-            except BaseException as exc:       # reported by the caller's thread
+            except BaseException as exc:  # noqa: BLE001 - re-raised by the caller's thread
                 errors.append(exc)
 
         threads = [threading.Thread(target=feed, args=(r,), daemon=True)
@@ -196,7 +197,7 @@ class DaskEngine:
             chunk = chunks[index[fut.key]]
             try:
                 done = fut.result()
-            except Exception as exc:           # e.g. KilledWorker after repeated deaths
+            except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker after repeated deaths
                 done = [{"status": f"lost: {type(exc).__name__}: {exc}", "attempts": 0}
                         for _ in chunk]
             for i, row in zip(chunk, done, strict=True):

@@ -107,7 +107,7 @@ class Runner:
                 assert self.proc.stdin
                 self.proc.stdin.close()
                 self.proc.wait(timeout=5)
-            except Exception:
+            except Exception:  # noqa: BLE001 - whatever went wrong, the runner is killed
                 self.kill()
             self.proc = None
 
@@ -132,7 +132,7 @@ def main() -> None:
         job = pickle.loads(inp.read(n))
         try:
             res: tuple[bool, Any] = (True, run_one(job))
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - a run's error is its row, sent back
             last = traceback.extract_tb(exc.__traceback__)[-1]
             res = (False, f"{type(exc).__name__}: {exc} ({last.filename}:{last.lineno})")
         _write(out, res)
