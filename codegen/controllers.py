@@ -13,6 +13,9 @@ body (what a body-mounted servo measures and commands), forward positive.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import casadi as ca
 import numpy as np
 import scipy.linalg
@@ -96,21 +99,29 @@ def lqr_gains(robot: Robot, m: ReducedModel | None = None) -> tuple[np.ndarray, 
     return K, float(k_yaw)
 
 
-def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Function]:
-    """All controller blocks plus ``control_step``, as CasADi functions (SX, inlined).
+@dataclass(frozen=True)
+class _Design:
+    """What the block builders share: the description, its nominal model and conversions."""
+    robot: Robot
+    m: ReducedModel
+    u: Units
+    leg: LegGeometry
+    R: float  # wheel radius
+    b: float  # half track
+    T: float  # control period
+    rnd: Callable[[ca.SX], ca.SX]  # rounding of the servo goals (identity for stability)
 
-    ``quantize=False`` leaves the goal positions/velocities unrounded: only for the
-    linearisation in codegen.stability (rounding has zero derivative)."""
-    m = reduced_model(robot)
-    u = Units(robot)
-    leg = LegGeometry(robot)
-    R, b = robot["wheel_radius"], robot["half_track"]
-    T = 1.0 / robot["control_rate_hz"]
-    J_c, J_d = m.j_common(R), m.j_differential(R, b)
+    @staticmethod
+    def of(robot: Robot, quantize: bool) -> _Design:
+        return _Design(robot, reduced_model(robot), Units(robot), LegGeometry(robot),
+                       robot["wheel_radius"], robot["half_track"], 1.0 / robot["control_rate_hz"],
+                       (lambda v: ca.floor(v + 0.5)) if quantize else (lambda v: v))
+
+
+def _measure(d: _Design) -> ca.Function:
+    """measure: OpenCR units -> robot frame (IMU library: rpy deg, gyro LSB)."""
+    u = d.u
     sym = ca.SX.sym
-    f: dict[str, ca.Function] = {}
-
-    # --- measure: OpenCR units -> robot frame (IMU library: rpy deg, gyro LSB) ----------
     imu, wv, wdt, kt = sym("imu", 5), sym("wheel_vel", 2), sym("wheel_dticks", 2), sym(
         "knee_ticks", 2)
     att = ca.vertcat(u.deg_to_rad(imu[1]), u.gyro_rate(imu[3]), u.deg_to_rad(imu[0]),
@@ -118,12 +129,16 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     wrel = ca.vertcat(u.wheel_rate(wv[0], 0), u.wheel_rate(wv[1], 1))
     dphi = ca.vertcat(u.wheel_angle(wdt[0], 0), u.wheel_angle(wdt[1], 1))
     knee = ca.vertcat(u.knee_angle(kt[0]), u.knee_angle(kt[1]))
-    f["measure"] = ca.Function("measure", [imu, wv, wdt, kt], [att, wrel, dphi, knee],
-                               ["imu", "wheel_vel", "wheel_dticks", "knee_ticks"],
-                               ["att", "wrel", "dphi", "knee"])
+    return ca.Function("measure", [imu, wv, wdt, kt], [att, wrel, dphi, knee],
+                       ["imu", "wheel_vel", "wheel_dticks", "knee_ticks"],
+                       ["att", "wrel", "dphi", "knee"])
 
-    # --- attitude from the raw accelerometer and gyro (our block; the paper takes pitch as
-    # measured) ----------------------------------------------------------------------------
+
+def _attitude(d: _Design) -> ca.Function:
+    """attitude: pitch and roll from the raw accelerometer and gyro (our block; the paper
+    takes pitch as measured)."""
+    robot, T = d.robot, d.T
+    sym = ca.SX.sym
     # The accelerometer (IMU library accData, body frame: x forward, y left, z up the body;
     # at rest ax = -g sin(pitch), ay = g sin(roll) cos(pitch), az = g cos(roll) cos(pitch), as
     # Madgwick's getPitch()/getRoll() read them) sits h above the axle, so it also feels the
@@ -184,14 +199,17 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
         hat_next.append(ca.if_else(plausible,
                                    ca.if_else(rst > 0.5, p_rst, pred[i] + k_cf[i] * innov),
                                    pred[i]))
-    f["attitude"] = ca.Function("attitude", [acc, at_in, hat, a_fwd, pr_dot, v_in, wz_in, rst,
-                                             g_a, knee_speed],
-                                [ca.vertcat(*hat_next), tilt_acc, roll_rate],
-                                ["acc", "att", "hat", "a_fwd", "pitch_rate_dot", "v", "yaw_rate",
-                                 "reset", "gains", "knee_speed"],
-                                ["hat_next", "tilt_acc", "roll_rate"])
+    return ca.Function("attitude", [acc, at_in, hat, a_fwd, pr_dot, v_in, wz_in, rst,
+                                    g_a, knee_speed],
+                       [ca.vertcat(*hat_next), tilt_acc, roll_rate],
+                       ["acc", "att", "hat", "a_fwd", "pitch_rate_dot", "v", "yaw_rate",
+                        "reset", "gains", "knee_speed"],
+                       ["hat_next", "tilt_acc", "roll_rate"])
 
-    # --- odometry, eq. 16-22 ------------------------------------------------------------
+
+def _odometry(d: _Design) -> ca.Function:
+    """odometry: pose and measured speeds from the wheels, eq. 16-22."""
+    sym = ca.SX.sym
     # The encoders turn with the body, so a wheel's ground travel is R (dphi_rel + dpitch).
     # Eq. 19 divides by b as the full track; Table 1's b is the half track: 2 b here.
     # The geometry (R_L, R_R, b) is live ([gains.odometry]): `balbot calibrate` (UMBmark)
@@ -208,21 +226,27 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     gl, gr = r_l * (wr[0] + prate), r_r * (wr[1] + prate)  # ground speed of each wheel
     v_meas = (gl + gr) / 2
     yaw_rate = (gr - gl) / (2 * b_o)
-    f["odometry"] = ca.Function("odometry", [pose, dph, dpitch, wr, prate, g_o],
-                                [pose_next, v_meas, yaw_rate],
-                                ["pose", "dphi", "dpitch", "wrel", "pitch_rate", "gains"],
-                                ["pose_next", "v", "yaw_rate"])
+    return ca.Function("odometry", [pose, dph, dpitch, wr, prate, g_o],
+                       [pose_next, v_meas, yaw_rate],
+                       ["pose", "dphi", "dpitch", "wrel", "pitch_rate", "gains"],
+                       ["pose_next", "v", "yaw_rate"])
 
-    # --- reference propagation, eq. 36 (exact along an arc) ------------------------------
+
+def _reference(d: _Design) -> ca.Function:
+    """reference: propagation of the reference pose, eq. 36 (exact along an arc)."""
+    sym = ca.SX.sym
     qr, mur, dt = sym("qr", 3), sym("mur", 2), sym("dt")
     half = mur[1] * dt / 2
     step = mur[0] * dt * sinc(half)
     qr_next = ca.vertcat(qr[0] + step * ca.cos(qr[2] + half), qr[1] + step * ca.sin(qr[2] + half),
                          qr[2] + mur[1] * dt)
-    f["reference"] = ca.Function("reference", [qr, mur, dt], [qr_next], ["qr", "mur", "dt"],
-                                 ["qr_next"])
+    return ca.Function("reference", [qr, mur, dt], [qr_next], ["qr", "mur", "dt"],
+                       ["qr_next"])
 
-    # --- motion command generator, eq. 37-45 ---------------------------------------------
+
+def _motion_command(d: _Design) -> ca.Function:
+    """motion_command: the motion command generator (tracking law), eq. 37-45."""
+    sym = ca.SX.sym
     # Eq. 37 prints x~ = x - x_r; eq. 39 holds for the error r(theta) (q_r - q): we use that.
     # The 1/e3bar of eq. 42 is regularised as e3bar / (e3bar^2 + eps^2): exact away from
     # e3bar = 0, and where e3bar ~ 0 we have v_r sin(e3) e2 ~ -alpha v_r e2^2 <= 0, so the
@@ -234,7 +258,8 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     # steered by a non-holonomic robot anyway), equal to +-alpha within 1 % for
     # |v_r| > 2.6 v_eps, and alpha v_r >= 0 always, so eq. 43-45 hold for either sign at
     # constant v_r (alpha is constant there; a change of v_r's sign is a transient).
-    q, g_m, lim = sym("q", 3), sym("gains", 5), sym("limits", 2)
+    q, qr, mur = sym("q", 3), sym("qr", 3), sym("mur", 2)
+    g_m, lim = sym("gains", 5), sym("limits", 2)
     k1, k2, alpha_g, eps, v_eps = g_m[0], g_m[1], g_m[2], g_m[3], g_m[4]
     v_r, w_r = mur[0], mur[1]
     alpha = alpha_g * ca.tanh(v_r / v_eps)
@@ -248,11 +273,15 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
              + alpha * v_r * ca.sin(e3) + w_r) / ca.fmax(1 + alpha * e1, 0.25)
     mu_ref = ca.vertcat(clamp(v_ref, -lim[0], lim[0]), clamp(w_ref, -lim[1], lim[1]))
     lyap = 0.5 * (e1**2 + e2**2 + e3b**2)  # eq. 44
-    f["motion_command"] = ca.Function(
+    return ca.Function(
         "motion_command", [q, qr, mur, g_m, lim], [mu_ref, ca.vertcat(e1, e2, e3), lyap],
         ["q", "qr", "mur", "gains", "limits"], ["mu_ref", "e", "lyap"])
 
-    # --- speed limits from the battery ----------------------------------------------------
+
+def _speed_limits(d: _Design) -> ca.Function:
+    """speed_limits: the live speed limits scaled down with the battery voltage."""
+    robot, R, b = d.robot, d.R, d.b
+    sym = ca.SX.sym
     # The no-load speed of a DC servo scales with its supply: w_nl(V) = w_nl V / V_rated.
     # A wheel must reach |v|/R + b |w|/R plus what balancing needs on top (the relative wheel
     # rate v/R - pitch' swings while correcting the tilt), so the live limits are scaled down
@@ -262,11 +291,15 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     v_avail = ca.fmax(R * robot["no_load_speed"] * bv / robot["rated_voltage"] - g_l[2], 0.0)
     demand = g_l[0] + b * g_l[1]
     scale = ca.fmin(1.0, v_avail / ca.fmax(demand, 1e-6))
-    f["speed_limits"] = ca.Function("speed_limits", [bv, g_l],
-                                    [ca.vertcat(scale * g_l[0], scale * g_l[1])],
-                                    ["battery_v", "limits"], ["lim"])
+    return ca.Function("speed_limits", [bv, g_l], [ca.vertcat(scale * g_l[0], scale * g_l[1])],
+                       ["battery_v", "limits"], ["lim"])
 
-    # --- aggregated hierarchical SMC, eq. 28-33 ------------------------------------------
+
+def _balance_smc(d: _Design) -> ca.Function:
+    """balance_smc: the aggregated hierarchical sliding-mode balance/speed control,
+    eq. 28-33."""
+    m, T = d.m, d.T
+    sym = ca.SX.sym
     # First layer: S_alpha = w_alpha + K_alpha alpha (eq. 29), S_v = v - v_ref + K_i z
     # (eq. 30 plus a small speed integral z' = v - v_ref against pitch bias).
     # Second layer S1 = r1 S_alpha + r2 S_v (eq. 31). Differentiating (eq. 32 swaps r1/r2):
@@ -288,19 +321,28 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     c_theta = -(r1 * (f21 + k_a * wa) + r2 * (f22 - rb[1] + ki * ev) + ks1 * sat(s1 / phi)
                 + ks2 * s1) / (r1 * m.B4 + r2 * m.B2)
     z_next = clamp(zb + T * ev, -zmax, zmax)
-    f["balance_smc"] = ca.Function("balance_smc", [xb, rb, zb, g_b], [c_theta, z_next, s1],
-                                   ["x", "ref", "z", "gains"], ["c_theta", "z_next", "s"])
+    return ca.Function("balance_smc", [xb, rb, zb, g_b], [c_theta, z_next, s1],
+                       ["x", "ref", "z", "gains"], ["c_theta", "z_next", "s"])
 
-    # --- sliding-mode yaw-rate control, eq. 23-27 ----------------------------------------
+
+def _yaw_smc(d: _Design) -> ca.Function:
+    """yaw_smc: sliding-mode yaw-rate control, eq. 23-27."""
+    m = d.m
+    sym = ca.SX.sym
     # Yaw model w' = A66 w + B6 C_y (eq. 9, the paper's R b / G_alpha); f23 = A66 w is not
     # fed forward, for the same reason as A22.
     wy, ry, g_y = sym("w"), sym("ref", 2), sym("gains", 3)
     s_eta = wy - ry[0]  # eq. 23
     c_y = (ry[1] - g_y[0] * sat(s_eta / g_y[2]) - g_y[1] * s_eta) / m.B6  # eq. 25
-    f["yaw_smc"] = ca.Function("yaw_smc", [wy, ry, g_y], [c_y, s_eta], ["w", "ref", "gains"],
-                               ["c_y", "s"])
+    return ca.Function("yaw_smc", [wy, ry, g_y], [c_y, s_eta], ["w", "ref", "gains"],
+                       ["c_y", "s"])
 
-    # --- torque-to-speed conversion, eq. 10-15 -------------------------------------------
+
+def _torque_to_speed(d: _Design) -> ca.Function:
+    """torque_to_speed: torques -> wheel velocity commands and goals, eq. 10-15."""
+    m, u, R, T, rnd = d.m, d.u, d.R, d.T, d.rnd
+    J_c, J_d = m.j_common(R), m.j_differential(R, d.b)
+    sym = ca.SX.sym
     # tau_R = (C_theta + C_y)/2, tau_L = (C_theta - C_y)/2 (eq. 10-11). Eq. 14-15 integrate
     # tau/J into the velocity command; J is the effective inertia of each mode (common and
     # differential, see ReducedModel.j_common / j_differential), not the wheel's own.
@@ -316,12 +358,15 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     a_d = c[1] / (2 * J_d)
     w_cmd = ca.vertcat(clamp(w_prev[0] + T * (a_c - a_d), -u.vel_limit, u.vel_limit),
                        clamp(w_prev[1] + T * (a_c + a_d), -u.vel_limit, u.vel_limit))
-    rnd = (lambda v: ca.floor(v + 0.5)) if quantize else (lambda v: v)
     goal = ca.vertcat(rnd(u.wheel_units(w_cmd[0], 0)), rnd(u.wheel_units(w_cmd[1], 1)))
-    f["torque_to_speed"] = ca.Function("torque_to_speed", [c, w_prev, pitch_t], [w_cmd, goal],
-                                       ["c", "w_prev", "pitch"], ["w_cmd", "goal"])
+    return ca.Function("torque_to_speed", [c, w_prev, pitch_t], [w_cmd, goal],
+                       ["c", "w_prev", "pitch"], ["w_cmd", "goal"])
 
-    # --- knee levelling (our law; the paper names only the goal) -------------------------
+
+def _knee_level(d: _Design) -> ca.Function:
+    """knee_level: knee levelling on roll (our law; the paper names only the goal)."""
+    u, leg, b, T, rnd = d.u, d.leg, d.b, d.T, d.rnd
+    sym = ca.SX.sym
     # Roll = atan((z_L - z_R) / 2b) with z = ground + leg length. A PI law on roll, written
     # as an integrator of the leg-length difference: dl' = -2b (k_roll roll + k_rate roll'),
     # so a ground ramp h' leaves roll ~ h' / (2 b k_roll). Both legs move symmetrically
@@ -332,19 +377,36 @@ def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Functio
     kn = ca.vertcat(clamp(leg.angle(l_l), leg.q_min, leg.q_max),
                     clamp(leg.angle(l_r), leg.q_min, leg.q_max))
     kgoal = rnd(u.knee_ticks(kn))
-    f["knee_level"] = ca.Function("knee_level", [at, dl, height, g_k], [dl_next, kn, kgoal],
-                                  ["att", "dl", "height", "gains"], ["dl_next", "knee", "goal"])
+    return ca.Function("knee_level", [at, dl, height, g_k], [dl_next, kn, kgoal],
+                       ["att", "dl", "height", "gains"], ["dl_next", "knee", "goal"])
 
-    # --- LQR baseline (same nominal model, same conversion) ------------------------------
+
+def _lqr(d: _Design) -> ca.Function:
+    """lqr: the LQR baseline (same nominal model, same conversion; ``lqr_gains``)."""
+    robot, m, T = d.robot, d.m, d.T
+    sym = ca.SX.sym
     K, k_yaw = lqr_gains(robot, m)
     xl, rl, wl, zl, zl_max = sym("x", 3), sym("ref", 2), sym("w"), sym("z"), sym("z_max")
     evl = xl[2] - rl[0]
     c_l = ca.vertcat(-(K[0] * xl[0] + K[1] * xl[1] + K[2] * evl + K[3] * zl),
                      -k_yaw * (wl - rl[1]))
     zl_next = clamp(zl + T * evl, -zl_max, zl_max)  # the live z_max of [gains.balance]
-    f["lqr"] = ca.Function("lqr", [xl, rl, wl, zl, zl_max], [c_l, zl_next],
-                           ["x", "ref", "w", "z", "z_max"], ["c", "z_next"])
+    return ca.Function("lqr", [xl, rl, wl, zl, zl_max], [c_l, zl_next],
+                       ["x", "ref", "w", "z", "z_max"], ["c", "z_next"])
 
+
+# The blocks in the order build_blocks has always returned them (firmware and C follow it).
+_BLOCKS = (_measure, _attitude, _odometry, _reference, _motion_command, _speed_limits,
+           _balance_smc, _yaw_smc, _torque_to_speed, _knee_level, _lqr)
+
+
+def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Function]:
+    """All controller blocks plus ``control_step``, as CasADi functions (SX, inlined).
+
+    ``quantize=False`` leaves the goal positions/velocities unrounded: only for the
+    linearisation in codegen.stability (rounding has zero derivative)."""
+    d = _Design.of(robot, quantize)
+    f = {fn.name(): fn for fn in (block(d) for block in _BLOCKS)}
     f["control_step"] = _control_step(robot, f)
     return f
 
