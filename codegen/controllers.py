@@ -433,8 +433,10 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     Cm = {n: cmd[i] for i, n in enumerate(CMD)}
     reset = Cm["reset"]
 
+    imu = ca.vertcat(S["roll_deg"], S["pitch_deg"], S["gyro_x_raw"], S["gyro_y_raw"],
+                     S["gyro_z_raw"])
     att, wrel, dphi, knee = f["measure"](
-        ca.vertcat(*[S[n] for n in SENSORS[:5]]), ca.vertcat(S["wheel_vel_l"], S["wheel_vel_r"]),
+        imu, ca.vertcat(S["wheel_vel_l"], S["wheel_vel_r"]),
         ca.vertcat(S["wheel_dticks_l"], S["wheel_dticks_r"]),
         ca.vertcat(S["knee_ticks_l"], S["knee_ticks_r"]))
     prate = att[1]
@@ -506,14 +508,37 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     drift = X["att_drift"] + T / (0.5 + T) * (drift_in - X["att_drift"])
     settle = ca.if_else(ca.fabs(drift) < P("att_settle_dps"),
                         ca.fmin(X["att_settle"] + T, P("att_settle_s")), 0.0)
-    state_next = ca.vertcat(pose_n, z_next, w_cmd, dl_next, pitch, v_ref, w_ref, drift, settle,
-                            hat[0], v, prate, hat[1])
-    telem = ca.vertcat(pitch, prate, att[2], att[3], v, wy, pose_n, qr, v_ref, w_ref, e,
-                       c, knee, s1, s_eta, lyap)
-    assert state_next.numel() == len(STATE) and telem.numel() == len(TELEMETRY)
+    # Every output entry is given by its name; _by_name lays them out in the order of the lists.
+    nxt = {"x": pose_n[0], "y": pose_n[1], "theta": pose_n[2], "z": z_next,
+           "w_prev_l": w_cmd[0], "w_prev_r": w_cmd[1], "dl": dl_next, "pitch_prev": pitch,
+           "v_ref_prev": v_ref, "w_ref_prev": w_ref, "att_drift": drift, "att_settle": settle,
+           "pitch_hat": hat[0], "v_prev": v, "pitch_rate_prev": prate, "roll_hat": hat[1]}
+    tel = {"pitch": pitch, "pitch_rate": prate, "roll": att[2], "roll_rate": att[3], "v": v,
+           "yaw_rate": wy, "x": pose_n[0], "y": pose_n[1], "theta": pose_n[2],
+           "x_ref": qr[0], "y_ref": qr[1], "theta_ref": qr[2], "v_ref": v_ref, "w_ref": w_ref,
+           "e1": e[0], "e2": e[1], "e3": e[2], "c_theta": c[0], "c_y": c[1],
+           "knee_l": knee[0], "knee_r": knee[1], "s1": s1, "s_eta": s_eta, "lyap": lyap}
+    out = {"wheel_goal_l": goal[0], "wheel_goal_r": goal[1],
+           "knee_goal_l": kgoal[0], "knee_goal_r": kgoal[1]}
     return ca.Function(
-        "control_step", [sens, st, ref, cmd, par], [ca.vertcat(goal, kgoal), state_next, telem],
+        "control_step", [sens, st, ref, cmd, par],
+        [_by_name("goal", GOAL, out), _by_name("state_next", STATE, nxt),
+         _by_name("telemetry", TELEMETRY, tel)],
         ["sensors", "state", "ref", "cmd", "params"], ["goal", "state_next", "telemetry"])
+
+
+def _by_name(what: str, names: list[str], entries: dict[str, ca.SX]) -> ca.SX:
+    """The column vector of ``entries`` in the order of ``names``, which they must match
+    exactly (one scalar each): a positional vertcat would let two swapped entries pass."""
+    missing = [n for n in names if n not in entries]
+    extra = [n for n in entries if n not in names]
+    if missing or extra:
+        raise ValueError(f"control_step {what}: no entry for {missing}, entries not in its "
+                         f"layout {extra}")
+    wide = [n for n in names if entries[n].numel() != 1]
+    if wide:
+        raise ValueError(f"control_step {what}: not scalar: {wide}")
+    return ca.vertcat(*(entries[n] for n in names))
 
 
 def default_params(robot: Robot) -> np.ndarray:

@@ -385,6 +385,14 @@ MUTATIONS: list[Mutation] = [
               "test_a_web_page_cannot_drive_the_robot_through_the_link",),
              "any page in the browser can POST to 127.0.0.1:5790: frames in its body must not "
              "reach the robot"),
+    Mutation("state-next-swapped-entries", "codegen/controllers.py",
+             '"v_prev": v, "pitch_rate_prev": prate',
+             '"v_prev": prate, "pitch_rate_prev": v',
+             ("tests/codegen/test_control_step_layout.py::"
+              "test_each_state_next_entry_is_the_update_of_its_own_name",),
+             "issue 23: state_next built positionally let two swapped entries through (only "
+             "its length was checked); the attitude block's a_fwd and pitch_rate_dot would read "
+             "each other's previous value"),
 ]
 
 
