@@ -207,7 +207,7 @@ def _attitude(d: _Design) -> ca.Function:
                        ["hat_next", "tilt_acc", "roll_rate"])
 
 
-def _odometry(d: _Design) -> ca.Function:
+def _odometry(_d: _Design) -> ca.Function:
     """odometry: pose and measured speeds from the wheels, eq. 16-22."""
     sym = ca.SX.sym
     # The encoders turn with the body, so a wheel's ground travel is R (dphi_rel + dpitch).
@@ -232,7 +232,7 @@ def _odometry(d: _Design) -> ca.Function:
                        ["pose_next", "v", "yaw_rate"])
 
 
-def _reference(d: _Design) -> ca.Function:
+def _reference(_d: _Design) -> ca.Function:
     """reference: propagation of the reference pose, eq. 36 (exact along an arc)."""
     sym = ca.SX.sym
     qr, mur, dt = sym("qr", 3), sym("mur", 2), sym("dt")
@@ -244,7 +244,7 @@ def _reference(d: _Design) -> ca.Function:
                        ["qr_next"])
 
 
-def _motion_command(d: _Design) -> ca.Function:
+def _motion_command(_d: _Design) -> ca.Function:
     """motion_command: the motion command generator (tracking law), eq. 37-45."""
     sym = ca.SX.sym
     # Eq. 37 prints x~ = x - x_r; eq. 39 holds for the error r(theta) (q_r - q): we use that.
@@ -421,11 +421,11 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
         "ref", len(REF)), sym("cmd", len(CMD))
     par = sym("params", len(names))
 
-    def P(name: str) -> ca.SX:
+    def param(name: str) -> ca.SX:
         return par[names.index(name)]
 
     def G(section: str) -> ca.SX:
-        return ca.vertcat(*[P(n) for n in gains(robot, section)])
+        return ca.vertcat(*[param(n) for n in gains(robot, section)])
 
     S = {n: sens[i] for i, n in enumerate(SENSORS)}
     X = {n: st[i] for i, n in enumerate(STATE)}
@@ -457,7 +457,7 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
         ca.vertcat(X["pitch_hat"], X["roll_hat"]), a_fwd, pr_dot, v_now, wy_now, reset,
         G("attitude"), ca.fabs(dl_pred - X["dl"]) / T)
     # attitude_source 0: the IMU library's rpy (cIMU); 1: the block above
-    fused = P("attitude_source") > 0.5
+    fused = param("attitude_source") > 0.5
     pitch = ca.if_else(fused, hat[0], att[0])
     att = ca.vertcat(pitch, att[1], ca.if_else(fused, hat[1], att[2]),
                      ca.if_else(fused, roll_rate, att[3]))
@@ -467,15 +467,15 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     qr = f["reference"](ca.vertcat(Rf["x_r"], Rf["y_r"], Rf["theta_r"]),
                         ca.vertcat(Rf["v_r"], Rf["w_r"]), Rf["dt"])
     mur = ca.vertcat(Rf["v_r"], Rf["w_r"])
-    lim = f["speed_limits"](S["battery_v"], ca.vertcat(P("max_speed"), P("max_yaw_rate"),
-                                                       P("speed_reserve")))
+    lim = f["speed_limits"](S["battery_v"], ca.vertcat(param("max_speed"), param("max_yaw_rate"),
+                                                       param("speed_reserve")))
     mu, e, lyap = f["motion_command"](pose_n, qr, mur, G("motion"), lim)
     track = Cm["track"] > 0.5
     v_target = ca.if_else(track, mu[0], clamp(Cm["v_sp"], -lim[0], lim[0]))
     w_target = ca.if_else(track, mu[1], clamp(Cm["w_sp"], -lim[1], lim[1]))
     # Rate-limit the references so that their backward-difference derivatives (the
     # phi2'' of eq. 32 and phi3' of eq. 24) stay bounded.
-    dv_max, dw_max = P("max_accel") * T, P("max_yaw_accel") * T
+    dv_max, dw_max = param("max_accel") * T, param("max_yaw_accel") * T
     v_prev = ca.if_else(reset > 0.5, v, X["v_ref_prev"])
     w_prev_ref = ca.if_else(reset > 0.5, wy, X["w_ref_prev"])
     v_ref = v_prev + clamp(v_target - v_prev, -dv_max, dv_max)
@@ -486,8 +486,8 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     xb = ca.vertcat(pitch, prate, v)
     c_th, z_smc, s1 = f["balance_smc"](xb, ca.vertcat(v_ref, v_ref_dot), z, G("balance"))
     c_y, s_eta = f["yaw_smc"](wy, ca.vertcat(w_ref, w_ref_dot), G("yaw"))
-    c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z, P("z_max"))
-    use_lqr = P("controller") > 0.5
+    c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z, param("z_max"))
+    use_lqr = param("controller") > 0.5
     c = ca.vertcat(ca.if_else(use_lqr, c_lqr[0], c_th), ca.if_else(use_lqr, c_lqr[1], c_y))
     z_next = ca.if_else(use_lqr, z_lqr, z_smc)
 
@@ -506,8 +506,8 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     # att_settle counts the seconds |att_drift| has stayed below att_settle_dps (zero at boot).
     drift_in = clamp(np.degrees(1.0) * ((pitch - X["pitch_prev"]) / T - prate), -20.0, 20.0)
     drift = X["att_drift"] + T / (0.5 + T) * (drift_in - X["att_drift"])
-    settle = ca.if_else(ca.fabs(drift) < P("att_settle_dps"),
-                        ca.fmin(X["att_settle"] + T, P("att_settle_s")), 0.0)
+    settle = ca.if_else(ca.fabs(drift) < param("att_settle_dps"),
+                        ca.fmin(X["att_settle"] + T, param("att_settle_s")), 0.0)
     # Every output entry is given by its name; _by_name lays them out in the order of the lists.
     nxt = {"x": pose_n[0], "y": pose_n[1], "theta": pose_n[2], "z": z_next,
            "w_prev_l": w_cmd[0], "w_prev_r": w_cmd[1], "dl": dl_next, "pitch_prev": pitch,

@@ -20,7 +20,7 @@ from __future__ import annotations
 import _ctypes
 from typing import Any
 
-from balbot.hil.library_cache import nominal as _nominal
+from balbot.hil.library_cache import nominal_robot as _nominal
 from balbot.hil.library_cache import plant_library
 from balbot.hil.lockstep import RECORD_US, SCENARIO_KINDS, Job, drive_scenario
 from balbot.hil.world import World

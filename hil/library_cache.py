@@ -16,17 +16,13 @@ from balbot.codegen.robot import Robot, load
 
 from balbot.paths import build_dir
 
-__all__ = ["plant_library", "import_closure", "sources_key", "nominal", "GENERATORS"]
+__all__ = ["plant_library", "import_closure", "sources_key", "nominal_robot", "GENERATORS"]
 
 
 @functools.lru_cache(maxsize=1)
-def nominal() -> Robot:
+def nominal_robot() -> Robot:
+    """robot.toml as loaded once per process: the firmware every run of a sweep carries."""
     return load()
-
-
-def _digest(robot: Robot) -> str:
-    return robot.digest()
-
 
 
 _LIBS: dict[tuple[str, str, str], Path] = {}
@@ -167,13 +163,13 @@ def plant_library(nominal: Robot, plant: Robot, out: Path | None = None) -> Path
     from balbot.hil.build import build_emulator
     from balbot.hil.plant import compiled_robot
 
-    compiled = _digest(compiled_robot(plant, nominal))
-    key = (_digest(nominal), compiled, str(out))
+    compiled = compiled_robot(plant, nominal).digest()
+    key = (nominal.digest(), compiled, str(out))
     if key in _LIBS and _LIBS[key].exists():
         return _LIBS[key]
     out = out or build_dir() / "sweep-emu"
     out.mkdir(parents=True, exist_ok=True)
-    marker = out / f"built-{_digest(nominal)}-{compiled}-{_sources_key()}"
+    marker = out / f"built-{nominal.digest()}-{compiled}-{_sources_key()}"
     # The library's path is the same for every version of the sources: the marker holds the
     # build's own key (hil/build.py's manifest: the C inputs and flags), so a library rebuilt
     # from other sources since is not taken for this one.

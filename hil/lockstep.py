@@ -18,7 +18,7 @@ from balbot.codegen.robot import Robot
 from balbot.common import protocol as P
 from balbot.common.metrics import FALL_DEG
 from balbot.common.truth_layout import TRUTH
-from balbot.hil.library_cache import nominal as _nominal
+from balbot.hil.library_cache import nominal_robot as _nominal
 from balbot.hil.plant.imu import boot_us
 from balbot.hil.run_rows import run_row
 from balbot.hil.world import World, parse_fault

@@ -186,12 +186,12 @@ def build_plant(robot: Robot, *, quantize: bool = True,
     them as a last input ``p`` (``plant_params(robot)`` gives the
     values that reproduce this robot; the emulator's one library per sweep)."""
     robot = _resolved(robot)
-    P: list[ca.SX] = []
+    psym: list[ca.SX] = []
     if runtime:
         sym = SymbolicRobot(robot, RUNTIME)
-        P = [sym.p]
+        psym = [sym.p]
         robot = sym  # type: ignore[assignment]  # the modules read it by name, like a Robot
-    PN = ["p"] * len(P)
+    psym_names = ["p"] * len(psym)
     R_l, R_r = ground.wheel_radii(robot)
     model = free_dynamics(robot, rotor=False, radii=(R_l, R_r))  # rotor: behind the gear
     un = Units(robot)
@@ -287,16 +287,16 @@ def build_plant(robot: Robot, *, quantize: bool = True,
                       qdd[0:3], gap_dot, wm_dot,
                       ground.bristle_rates(robot, slip, zb, roll_speeds(x)), i_pack / 3600.0,
                       knee_ddot)
-    ode = ca.Function("ode", [x, u, d, *P], [xdot])
+    ode = ca.Function("ode", [x, u, d, *psym], [xdot])
 
-    k1 = ode(x, u, d, *P)
-    k2 = ode(x + dt / 2 * k1, u, d, *P)
-    k3 = ode(x + dt / 2 * k2, u, d, *P)
-    k4 = ode(x + dt * k3, u, d, *P)
+    k1 = ode(x, u, d, *psym)
+    k2 = ode(x + dt / 2 * k1, u, d, *psym)
+    k3 = ode(x + dt / 2 * k2, u, d, *psym)
+    k4 = ode(x + dt * k3, u, d, *psym)
     x_next = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     out: dict[str, ca.Function] = {}
-    out["plant_step"] = ca.Function("plant_step", [x, u, d, *P], [x_next],
-                                    ["x", "u", "d", *PN], ["x_next"])
+    out["plant_step"] = ca.Function("plant_step", [x, u, d, *psym], [x_next],
+                                    ["x", "u", "d", *psym_names], ["x_next"])
 
     # Sensors, in the units the OpenCR sees them.
     noise = ca.SX.sym("noise", 5)
@@ -312,9 +312,9 @@ def build_plant(robot: Robot, *, quantize: bool = True,
                              rnd(un.wheel_ticks(X["phi_r"] - X["pitch"], 1)))
     knee_ticks = rnd(un.knee_ticks(knee))
     out["sensors"] = ca.Function(
-        "sensors", [x, u, d, noise, *P], [imu_out, wheel_vel, wheel_ticks, knee_ticks],
-        ["x", "u", "d", "noise", *PN], ["imu", "wheel_vel", "wheel_ticks", "knee_ticks"])
-    out["supply"] = ca.Function("supply", [x, u, d, *P], [_v], ["x", "u", "d", *PN],
+        "sensors", [x, u, d, noise, *psym], [imu_out, wheel_vel, wheel_ticks, knee_ticks],
+        ["x", "u", "d", "noise", *psym_names], ["imu", "wheel_vel", "wheel_ticks", "knee_ticks"])
+    out["supply"] = ca.Function("supply", [x, u, d, *psym], [_v], ["x", "u", "d", *psym_names],
                                 ["supply_v"])
 
     # The raw IMU at its mounting point and OpenCR's IMU library on it (what cIMU reports).
@@ -322,20 +322,20 @@ def build_plant(robot: Robot, *, quantize: bool = True,
     acc_raw, gyro_raw = imu.raw_readings(
         robot, x, xdot, (X["x"], X["y"], X["yaw"], X["pitch"], roll),
         L - robot["com_height"], rnoise, rnd)
-    out["imu_raw"] = ca.Function("imu_raw", [x, u, d, rnoise, *P], [acc_raw, gyro_raw],
-                                 ["x", "u", "d", "raw_noise", *PN], ["acc_raw", "gyro_raw"])
+    out["imu_raw"] = ca.Function("imu_raw", [x, u, d, rnoise, *psym], [acc_raw, gyro_raw],
+                                 ["x", "u", "d", "raw_noise", *psym_names], ["acc_raw", "gyro_raw"])
     cs = ca.SX.sym("cimu", imu.NCIMU)
     a_in, g_in, dt_in = ca.SX.sym("acc", 3), ca.SX.sym("gyro", 3), ca.SX.sym("dt")
     cs_n, rpy, gdata, words = imu.cimu_step(robot, cs, a_in, g_in, dt_in)
     p_in, r_in = ca.SX.sym("pitch"), ca.SX.sym("roll")
     # the filter holds what the tilted board reads (imu.raw_readings' mounting offset)
     mount = imu.mount_offset(robot)
-    out["cimu_reseat"] = ca.Function("cimu_reseat", [cs, p_in, r_in, *P],
+    out["cimu_reseat"] = ca.Function("cimu_reseat", [cs, p_in, r_in, *psym],
                                      [imu.cimu_reseat(cs, p_in + mount[0], r_in + mount[1])],
-                                     ["cimu", "pitch", "roll", *PN], ["cimu_next"])
-    out["cimu_step"] = ca.Function("cimu_step", [cs, a_in, g_in, dt_in, *P],
+                                     ["cimu", "pitch", "roll", *psym_names], ["cimu_next"])
+    out["cimu_step"] = ca.Function("cimu_step", [cs, a_in, g_in, dt_in, *psym],
                                    [cs_n, rpy, gdata, words],  # mounting offset: in the words
-                                   ["cimu", "acc", "gyro", "dt", *PN],
+                                   ["cimu", "acc", "gyro", "dt", *psym_names],
                                    ["cimu_next", "rpy", "gyro_data", "raw_words"])
 
     by_name = {"x": X["x"], "y": X["y"], "yaw": X["yaw"], "pitch": X["pitch"], "roll": roll,
@@ -344,7 +344,7 @@ def build_plant(robot: Robot, *, quantize: bool = True,
         raise ValueError(f"truth: {sorted(set(by_name) ^ set(TRUTH))} differ from "
                          "common/truth_layout.py")
     truth = ca.vertcat(*(by_name[n] for n in TRUTH))
-    out["truth"] = ca.Function("truth", [x, d, *P], [truth], ["x", "d", *PN], ["truth"])
+    out["truth"] = ca.Function("truth", [x, d, *psym], [truth], ["x", "d", *psym_names], ["truth"])
     return out
 
 

@@ -77,7 +77,7 @@ def test_the_walk_is_fixed_by_the_seed(emu_lib) -> None:
 def _balance(plant: dict[str, float], seed: int, until_s: float
              ) -> tuple[np.ndarray, bool]:
     """Balance in place; rows (t s, firmware pitch - true pitch deg, bias_y dps)."""
-    nominal = library_cache.nominal()
+    nominal = library_cache.nominal_robot()
     pr = nominal.with_overrides(plant)
     w = World.create(nominal, lib=library_cache.plant_library(nominal, pr), private=True, seed=seed,
                      plant_robot=pr, record_every_us=5000)

@@ -59,7 +59,7 @@ def test_editing_any_file_under_hil_plant_changes_the_library_key(copy: Path) ->
 
 _BUILD = """
 import hashlib, json, sys
-from balbot.hil.library_cache import plant_library, nominal as _nominal
+from balbot.hil.library_cache import nominal_robot as _nominal, plant_library
 n = _nominal()
 lib = plant_library(n, n)
 print(json.dumps({"lib": str(lib), "sha": hashlib.sha256(lib.read_bytes()).hexdigest()}))
