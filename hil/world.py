@@ -29,7 +29,7 @@ __all__ = ["World", "Fault", "FaultError", "parse_fault", "fault_values", "PLACE
            "EmuConfig", "EmuRecord", "EmuStats", "TRUTH_FIELDS"]
 
 # codegen/protocol.toml [limits]: the OpenCR's CDC TX buffer drains once per 1 ms USB frame
-USB_BYTES_PER_MS = 2048
+USB_BYTES_PER_MS = __import__("balbot.codegen.protocol", fromlist=["load"]).load().usb_tx_buffer
 TRUTH_FIELDS = ("x", "y", "yaw", "pitch", "roll", "v", "yaw_rate", "pitch_rate")
 
 

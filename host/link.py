@@ -52,7 +52,7 @@ TRANSIENT_REFUSALS = ("attitude settling", "no sensor data yet")
 TRANSIENT_REFUSAL_WAIT_S = 3.0
 
 
-PARAM_COMMIT_CONFIRM = 0x54494D43  # 'CMIT' (protocol.toml param_commit.confirm)
+PARAM_COMMIT_CONFIRM: int = P.PARAM_COMMIT_CONFIRM  # protocol.toml [constants]
 
 
 #: Set to 1 (`balbot ... --take-control`): a `balbot serve` gives this client control.

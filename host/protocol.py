@@ -36,16 +36,19 @@ ENUMS: dict[str, type] = {e.name: getattr(_gen, e.class_name) for e in SPEC.enum
 # Re-export the generated classes (HelloMsg, TelemetryMsg, Mode, Fault, NackCode, ...).
 globals().update({cls.__name__: cls for cls in MESSAGES.values()})
 globals().update({cls.__name__: cls for cls in ENUMS.values()})
+# ... and the [constants] (PARAM_COMMIT_CONFIRM, ...), under the generated module's names.
+CONSTANTS: dict[str, int] = {c.name.upper(): getattr(_gen, c.name.upper()) for c in SPEC.constants}
+globals().update(CONSTANTS)
 Mode = ENUMS["mode"]
 Fault = ENUMS["fault"]
 NackCode = ENUMS["nack_code"]
 
 __all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MESSAGES", "BY_NAME",
-           "ENUMS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
+           "ENUMS", "CONSTANTS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
            "encode", "encode_payload", "decode_raw", "cobs_encode", "cobs_decode", "crc16",
            "frame_crc", "fault_names", "enum_name", "to_dict", "FrameError",
            "decode_batch", "Batch", "record_dtype", "encode_many",
-           *(cls.__name__ for cls in MESSAGES.values())]
+           *(cls.__name__ for cls in MESSAGES.values()), *CONSTANTS]
 
 
 class FrameError(ValueError):

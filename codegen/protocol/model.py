@@ -120,6 +120,19 @@ class Enum:
 
 
 @dataclass(frozen=True)
+class Constant:
+    """A value both ends must agree on that is no field's layout (``[constants]``)."""
+
+    name: str
+    value: int
+    doc: str = ""
+
+    @property
+    def hex(self) -> str:
+        return f"0x{self.value:X}"
+
+
+@dataclass(frozen=True)
 class Protocol:
     name: str
     version: int
@@ -131,6 +144,7 @@ class Protocol:
     spec_hash: int                         # u32 of the canonical spec (handshake)
     source: str = ""                       # spec file path, for banners
     source_sha256: str = ""                # of the spec file's bytes
+    constants: tuple[Constant, ...] = ()   # [constants], in spec order
     by_name: dict[str, Message] = field(default_factory=dict, compare=False, repr=False)
     by_id: dict[int, Message] = field(default_factory=dict, compare=False, repr=False)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from balbot.codegen.protocol.model import (
     TYPES,
+    Constant,
     Enum,
     EnumValue,
     Field,
@@ -98,7 +99,7 @@ def parse_text(text: str, path: str = "<spec>", source_sha256: str = "") -> Prot
     def err(line: int, msg: str) -> SpecError:
         return SpecError(path, line, msg)
 
-    known_top = {"protocol", "limits", "enums", "message"}
+    known_top = {"protocol", "limits", "constants", "enums", "message"}
     for key in raw:
         if key not in known_top:
             raise err(lines.table(key)[0], f"unknown table [{key}]; expected one of "
@@ -124,6 +125,7 @@ def parse_text(text: str, path: str = "<spec>", source_sha256: str = "") -> Prot
                       f"[limits] {key} must be an integer {lo}..{hi}, got {value!r}")
         lim[key] = value
 
+    constants = _parse_constants(raw.get("constants", {}), lines, err)
     enums = _parse_enums(raw.get("enums", {}), lines, err)
     messages = _parse_messages(raw.get("message", []), enums, lim["max_payload"], lines, err)
     if not messages:
@@ -133,7 +135,7 @@ def parse_text(text: str, path: str = "<spec>", source_sha256: str = "") -> Prot
         name=name, version=version, max_payload=lim["max_payload"],
         usb_tx_buffer=lim["usb_tx_buffer"], tx_frames_per_period=lim["tx_frames_per_period"],
         enums=enums, messages=tuple(sorted(messages, key=lambda m: m.id)),
-        spec_hash=0, source=path, source_sha256=source_sha256,
+        spec_hash=0, source=path, source_sha256=source_sha256, constants=constants,
     )
     burst = model.tx_burst_max()
     if burst > model.usb_tx_buffer:
@@ -148,6 +150,24 @@ def parse_text(text: str, path: str = "<spec>", source_sha256: str = "") -> Prot
             raise err(msg.line if msg else 1, f"message {required!r} must exist and start "
                       "with protocol_version u16, spec_hash u32 (the handshake layout)")
     return _with_hash(model)
+
+
+def _parse_constants(raw: Any, lines: _Lines, err: Any) -> tuple[Constant, ...]:
+    span = lines.table("constants")
+    if not isinstance(raw, dict):
+        raise err(span[0], "[constants] must be a table of { value = N, doc = \"...\" }")
+    out: list[Constant] = []
+    for cname, item in raw.items():
+        line = lines.key(span, cname)
+        if not _NAME.match(cname):
+            raise err(line, f"constant {cname!r} is not a lower-case identifier")
+        if not isinstance(item, dict) or set(item) - {"value", "doc"}:
+            raise err(line, f"constant {cname}: expected {{ value = N, doc = \"...\" }}")
+        value = item.get("value")
+        if not isinstance(value, int) or isinstance(value, bool) or not 0 <= value < 1 << 32:
+            raise err(line, f"constant {cname}: value must be a u32, got {value!r}")
+        out.append(Constant(cname, value, str(item.get("doc", ""))))
+    return tuple(out)
 
 
 def _parse_enums(raw: Any, lines: _Lines, err: Any) -> dict[str, Enum]:
@@ -278,7 +298,9 @@ def _parse_fields(mname: str, raw: Any, enums: dict[str, Enum], span: tuple[int,
 
 def _with_hash(model: Protocol) -> Protocol:
     """The spec hash covers everything that changes the wire meaning (names, ids, types,
-    enums, units), not comments or docs."""
+    enums, units), not comments or docs. [constants] are left out so that naming a value
+    there (issue 23) kept the hash, and with it every stored EEPROM table, valid; a host and
+    a robot that disagree on one still find out: the robot nacks the command carrying it."""
     canon = {
         "name": model.name, "version": model.version,
         "enums": {e.name: [e.bits, [[v.name, v.value] for v in e.values]]
@@ -292,5 +314,5 @@ def _with_hash(model: Protocol) -> Protocol:
         name=model.name, version=model.version, max_payload=model.max_payload,
         usb_tx_buffer=model.usb_tx_buffer, tx_frames_per_period=model.tx_frames_per_period,
         enums=model.enums, messages=model.messages, spec_hash=int.from_bytes(digest[:4], "big"),
-        source=model.source, source_sha256=model.source_sha256,
+        source=model.source, source_sha256=model.source_sha256, constants=model.constants,
     )

@@ -222,7 +222,7 @@ static void dispatch(const balbot_frame_t *f) {
     case BALBOT_MSG_PARAM_COMMIT_ID: { /* EEPROM writes may block: never while driving */
       balbot_msg_param_commit_t m;
       if (!balbot_msg_param_commit_decode(f, &m)) break;
-      if (m.confirm != 0x54494D43u) {
+      if (m.confirm != BALBOT_PROTO_PARAM_COMMIT_CONFIRM) {
         send_nack(f, BALBOT_PROTO_NACK_CODE_REFUSED, "confirm word wrong");
       } else if (balbot_status()->mode != BALBOT_MODE_IDLE) {
         send_nack(f, BALBOT_PROTO_NACK_CODE_REFUSED, "commit only in mode idle");

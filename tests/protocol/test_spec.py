@@ -94,6 +94,7 @@ def test_spec_hash_ignores_docs_but_not_layout(tmp_path: Path) -> None:
     ("syntax_error.toml", 11, r"TOML syntax"),
     ("tx_burst_too_large.toml", 7, r"may send 150 bytes .* USB TX buffer holds 100"),
     ("no_handshake.toml", 10, r"'hello' must exist and start with protocol_version u16"),
+    ("bad_constant.toml", 12, r"constant word: value must be a u32, got 4294967296"),
 ])
 def test_bad_spec_is_reported_at_its_file_and_line(fixture: str, line: int,
                                                    message: str) -> None:
@@ -102,6 +103,17 @@ def test_bad_spec_is_reported_at_its_file_and_line(fixture: str, line: int,
         parse(path)
     assert str(info.value).startswith(f"{path}:{line}: ")
     assert info.value.line == line
+
+
+def test_commit_confirm_word_is_cmit_in_both_generated_codecs(tmp_path: Path) -> None:
+    """The one definition ([constants] param_commit_confirm) reaches the C header and the
+    Python codec; the word is the ASCII 'CMIT' read little endian (issue 9)."""
+    from balbot.host import protocol as P
+    word = int.from_bytes(b"CMIT", "little")
+    assert word == 0x54494D43 and P.PARAM_COMMIT_CONFIRM == word
+    header = protocol.generate_c(tmp_path)[0].read_text()
+    assert "#define BALBOT_PROTO_PARAM_COMMIT_CONFIRM 0x54494D43u" in header
+    assert P.ParamCommitMsg(confirm=P.PARAM_COMMIT_CONFIRM).pack() == b"CMIT"
 
 
 def test_cli_entry_point_reports_spec_errors(tmp_path: Path, capsys) -> None:

@@ -5,6 +5,7 @@
 #define BALBOT_EMU_CONFIG_DEFAULT_H
 
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "emu.h"
 #include "emu_plant.h"
 
@@ -23,7 +24,7 @@ static inline emu_config_t emu_config_default(uint64_t seed) {
   c.return_delay = BALBOT_DXL_RETURN_DELAY;
   c.velocity_limit = BALBOT_WHEEL_GOAL_LIMIT;
   c.battery_v = 12.0;
-  c.usb_bytes_per_ms = 2048;
+  c.usb_bytes_per_ms = BALBOT_PROTO_USB_TX_BUFFER; /* protocol.toml: drained once per 1 ms */
   c.record_every_us = 1000;
   c.pitch_index = emu_plant_pitch_index;
   c.pitch_rate_index = emu_plant_pitch_rate_index;

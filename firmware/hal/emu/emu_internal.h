@@ -2,6 +2,7 @@
 #ifndef BALBOT_EMU_INTERNAL_H
 #define BALBOT_EMU_INTERNAL_H
 
+#include "balbot_proto.h"
 #include "emu.h"
 #include "emu_plant.h"
 #include "hal.h"
@@ -86,7 +87,7 @@ typedef struct {
   bool host_closed; /* EMU_F_HOST_CLOSED: CDC writes refused */
   bool rx_mark;        /* host bytes arrived since the last goal write, first at rx_mark_us */
   uint64_t rx_mark_us;
-  uint8_t rx_buf[2048], tx_buf[2048], wire_buf[1 << 16];
+  uint8_t rx_buf[2048], tx_buf[BALBOT_PROTO_USB_TX_BUFFER], wire_buf[1 << 16];
   emu_fifo_t rx, tx, wire; /* host->board CDC buffer, board CDC buffer, bytes on the host side */
   emu_record_t rec[EMU_REC_CAP];
   size_t rec_head, rec_len;
