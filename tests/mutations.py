@@ -193,8 +193,8 @@ MUTATIONS: list[Mutation] = [
               "test_fuzz_counts_a_failing_fuzzer_even_without_a_crash_file",),
              "libFuzzer exits non-zero without a crash-* file on OOM, leaks, timeouts"),
     Mutation("rearm-without-accelerometer", "firmware/core/balbot.c",
-             "fabsf(g.st.att[0]) < rearm && fabsf(g.acc_tilt) < rearm &&",
-             "fabsf(g.st.att[0]) < rearm &&",
+             "fabsf(g.st.pitch) < rearm && fabsf(g.acc_tilt) < rearm &&",
+             "fabsf(g.st.pitch) < rearm &&",
              ("tests/firmware/test_core.py::test_core["
               "the_accelerometer_refuses_a_robot_tilted_at_boot_whatever_the_settle_setting]",),
              "with att_settle_s = 0 and cIMU's pitch, only the accelerometer sees a robot "

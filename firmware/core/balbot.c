@@ -14,6 +14,7 @@
 
 #include "balbot_blocks.h"
 #include "balbot_config.h"
+#include "balbot_telemetry.h"
 #include "hal.h"
 #include "link.h"
 #include "param_store.h"
@@ -129,7 +130,7 @@ bool balbot_set_mode(balbot_mode_t mode) {
        * level to the IMU library's filter for its first second), and only once the attitude
        * estimate has converged (control_step's att_settle) */
       const float rearm = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
-      const bool upright = fabsf(g.st.att[0]) < rearm && fabsf(g.acc_tilt) < rearm &&
+      const bool upright = fabsf(g.st.pitch) < rearm && fabsf(g.acc_tilt) < rearm &&
                            fabsf(g.lib_pitch) < rearm;
       const bool settled = g.state[BALBOT_STATE_ATT_SETTLE] + 0.5f * BALBOT_CONTROL_T >=
                            P(BALBOT_P_ATT_SETTLE_S);
@@ -162,7 +163,9 @@ bool balbot_set_mode(balbot_mode_t mode) {
       g.point = due;
     } else {
       memset(&g.point, 0, sizeof g.point);
-      memcpy(g.point.q, g.st.pose, sizeof g.st.pose);
+      g.point.q[0] = g.st.x;
+      g.point.q[1] = g.st.y;
+      g.point.q[2] = g.st.theta;
       if (latest_due_point(now, &due)) memcpy(g.point.q + 3, due.q + 3, 2 * sizeof(float));
       else if (g.have_pushed) memcpy(g.point.q + 3, g.last_pushed.q + 3, 2 * sizeof(float));
       g.point.t_us = now;
@@ -389,35 +392,6 @@ static bool imu_finite(const hal_imu_t *imu) {
   return isfinite(imu->rpy_deg[0]) && isfinite(imu->rpy_deg[1]) && isfinite(imu->rpy_deg[2]);
 }
 
-static void copy_telemetry(void) {
-  balbot_status_t *st = &g.st;
-  const float *t = g.telem;
-  st->att[0] = t[BALBOT_TEL_PITCH];
-  st->att[1] = t[BALBOT_TEL_PITCH_RATE];
-  st->att[2] = t[BALBOT_TEL_ROLL];
-  st->att[3] = t[BALBOT_TEL_ROLL_RATE];
-  st->v = t[BALBOT_TEL_V];
-  st->yaw_rate = t[BALBOT_TEL_YAW_RATE];
-  st->pose[0] = t[BALBOT_TEL_X];
-  st->pose[1] = t[BALBOT_TEL_Y];
-  st->pose[2] = t[BALBOT_TEL_THETA];
-  st->qr[0] = t[BALBOT_TEL_X_REF];
-  st->qr[1] = t[BALBOT_TEL_Y_REF];
-  st->qr[2] = t[BALBOT_TEL_THETA_REF];
-  st->v_ref = t[BALBOT_TEL_V_REF];
-  st->w_ref = t[BALBOT_TEL_W_REF];
-  st->e[0] = t[BALBOT_TEL_E1];
-  st->e[1] = t[BALBOT_TEL_E2];
-  st->e[2] = t[BALBOT_TEL_E3];
-  st->c_theta = t[BALBOT_TEL_C_THETA];
-  st->c_y = t[BALBOT_TEL_C_Y];
-  st->knee_cmd[0] = t[BALBOT_TEL_KNEE_L];
-  st->knee_cmd[1] = t[BALBOT_TEL_KNEE_R];
-  st->s1 = t[BALBOT_TEL_S1];
-  st->s_eta = t[BALBOT_TEL_S_ETA];
-  st->lyap = t[BALBOT_TEL_LYAP];
-}
-
 static void control_step(uint64_t now) {
   balbot_status_t *st = &g.st;
   st->t_us = now;
@@ -501,11 +475,13 @@ static void control_step(uint64_t now) {
   /* -- Fig. 2, generated ---------------------------------------------------------- */
   float goal[BALBOT_GOAL_N];
   balbot_control_step(sens, g.state, ref, cmd, g.param, goal, g.state, g.telem);
-  copy_telemetry();
+  balbot_telemetry_to_status(st, g.telem);
   if (st->mode == BALBOT_MODE_ONBOARD && g.have_point && now > g.point.t_us &&
       now - g.point.t_us > REBASE_US) {
     /* Keep dt small so float time keeps its resolution over long runs. */
-    memcpy(g.point.q, st->qr, sizeof st->qr);
+    g.point.q[0] = st->x_ref;
+    g.point.q[1] = st->y_ref;
+    g.point.q[2] = st->theta_ref;
     g.point.t_us = now;
   }
   for (int i = 0; i < BALBOT_STATE_N; ++i)
@@ -513,8 +489,11 @@ static void control_step(uint64_t now) {
       /* Keep the odometry pose when it is still finite (the wheels did not jump). */
       float pose[3] = {g.state[BALBOT_STATE_X], g.state[BALBOT_STATE_Y],
                        g.state[BALBOT_STATE_THETA]};
-      if (!isfinite(pose[0]) || !isfinite(pose[1]) || !isfinite(pose[2]))
-        memcpy(pose, st->pose, sizeof pose);
+      if (!isfinite(pose[0]) || !isfinite(pose[1]) || !isfinite(pose[2])) {
+        pose[0] = st->x;
+        pose[1] = st->y;
+        pose[2] = st->theta;
+      }
       if (!isfinite(pose[0]) || !isfinite(pose[1]) || !isfinite(pose[2]))
         memset(pose, 0, sizeof pose);
       memset(g.state, 0, sizeof g.state);
@@ -530,7 +509,7 @@ static void control_step(uint64_t now) {
    * beyond the cutoff cuts: the fused one (attitude_source 1) follows a sudden tilt through
    * the gyro only, the IMU library's own filter through its accelerometer as well. */
   const float cut = P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD;
-  if (!(fabsf(st->att[0]) <= cut) || !(fabsf(g.lib_pitch) <= cut)) g.tilt_latched = true;
+  if (!(fabsf(st->pitch) <= cut) || !(fabsf(g.lib_pitch) <= cut)) g.tilt_latched = true;
   set_fault(BALBOT_FAULT_TILT, g.tilt_latched);
   if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched || g.imu_latched) {
     wheels_off(now, st->mode != BALBOT_MODE_IDLE);

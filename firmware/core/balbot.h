@@ -39,31 +39,10 @@ enum {
 /* Controller selection: SMC of the paper, or the LQR baseline. */
 typedef enum { BALBOT_CTRL_SMC = 0, BALBOT_CTRL_LQR = 1 } balbot_controller_t;
 
-/* Snapshot of the core, for telemetry and tests. Units: SI, rad. */
-typedef struct {
-  uint64_t t_us;            /* hal_time_us() at the start of the last control step */
-  uint32_t steps;           /* control steps run */
-  uint32_t overruns;        /* steps started more than one period late */
-  uint32_t faults;          /* BALBOT_FAULT_* */
-  uint8_t mode;             /* balbot_mode_t */
-  uint8_t controller;       /* balbot_controller_t */
-  bool wheels_on;           /* wheel torque currently enabled */
-  float pose[3];            /* odometry x, y, theta (eq. 21) */
-  float att[4];             /* pitch, pitch_rate, roll, roll_rate */
-  float v, yaw_rate;        /* measured forward speed, yaw rate */
-  float v_ref, w_ref;       /* what the balance / yaw controllers were asked for */
-  float c_theta, c_y;       /* torques (eq. 33, 25) */
-  float s1, s_eta, lyap;    /* sliding surfaces S1 (eq. 31), S_eta (eq. 23), V (eq. 44) */
-  float e[3];               /* tracking errors (eq. 38) */
-  float qr[3];              /* current reference pose */
-  float knee_cmd[2];        /* knee angle commands */
-  int32_t wheel_goal[2];    /* last goal velocity written, units */
-  int32_t knee_goal[2];     /* last goal position written, ticks */
-  float battery_v;
-  uint32_t loop_time_us;    /* duration of the last control step, us (board time) */
-  uint32_t step_us_max;     /* longest control step seen, us */
-  uint64_t last_host_us;    /* time of the last setpoint / heartbeat / command */
-} balbot_status_t;
+/* balbot_status_t, the snapshot of the core for telemetry and tests: generated
+ * (codegen/templates/firmware/balbot_status.h.j2) with one float member per control_step
+ * telemetry output, named as codegen/controllers.py TELEMETRY (st->pitch, st->x, ...). */
+#include "balbot_status.h"
 
 /* Board entry points. */
 void balbot_init(void);

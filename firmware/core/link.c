@@ -6,6 +6,7 @@
 
 #include "balbot_config.h"
 #include "balbot_proto.h"
+#include "balbot_telemetry.h"
 #include "hal.h"
 
 /* The core's numbers are the protocol's: fail the build, not the robot, if they drift. */
@@ -30,6 +31,11 @@ BALBOT_STATIC_ASSERT(BALBOT_MODE_ONBOARD == BALBOT_PROTO_MODE_ONBOARD &&
                "modes");
 BALBOT_STATIC_ASSERT(BALBOT_CTRL_LQR == BALBOT_PROTO_CONTROLLER_LQR, "controllers");
 BALBOT_STATIC_ASSERT(BALBOT_PARAM_COUNT <= 0xFFFF, "param ids are u16");
+/* send_telemetry fills these 13 telemetry fields itself (t_us, t_ms, mode, faults,
+ * wheel_goal_l/r, loop_time_us, overruns, rx_dropped, crc_errors, tx_skipped, battery_mv,
+ * setpoint_age_ms); every other field is a TELEMETRY value (balbot_telemetry_to_msg). */
+BALBOT_STATIC_ASSERT(BALBOT_TELEMETRY_MSG_LINK_FIELDS == 13u,
+                     "a telemetry field is neither a TELEMETRY value nor filled here");
 
 #define RX_BYTES_PER_POLL 64u /* bounds the time one poll spends parsing */
 
@@ -278,28 +284,9 @@ static void send_telemetry(const balbot_status_t *st) {
   m.t_ms = (uint32_t)(now / 1000u); /* what traj_point.t_ms refers to, whatever the uptime */
   m.mode = st->mode;
   m.faults = (uint16_t)st->faults;
-  m.pitch = st->att[0];
-  m.pitch_rate = st->att[1];
-  m.roll = st->att[2];
-  m.yaw_rate = st->yaw_rate;
-  m.x = st->pose[0];
-  m.y = st->pose[1];
-  m.theta = st->pose[2];
-  m.v = st->v;
-  m.x_ref = st->qr[0];
-  m.y_ref = st->qr[1];
-  m.theta_ref = st->qr[2];
-  m.v_ref = st->v_ref;
-  m.w_ref = st->w_ref;
-  m.e1 = st->e[0];
-  m.e2 = st->e[1];
-  m.e3 = st->e[2];
-  m.c_theta = st->c_theta;
-  m.c_y = st->c_y;
+  balbot_telemetry_to_msg(&m, st); /* the TELEMETRY values (generated) */
   m.wheel_goal_l = st->wheel_goal[0];
   m.wheel_goal_r = st->wheel_goal[1];
-  m.knee_l = st->knee_cmd[0];
-  m.knee_r = st->knee_cmd[1];
   m.loop_time_us = sat16(st->loop_time_us);
   m.overruns = sat16(st->overruns);
   m.rx_dropped = sat16(L.stats.rx_dropped);

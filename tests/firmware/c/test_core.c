@@ -362,12 +362,12 @@ static void wheel_position_wrap_is_a_small_step(void) {
   balbot_init();
   st = balbot_status();
   run_for(4 * PERIOD);
-  const float x0 = st->pose[0];
+  const float x0 = st->x;
   fake.motors.present_position[HAL_WHEEL_L] = -2147483596; /* +100 ticks across the wrap */
   fake.motors.present_position[HAL_WHEEL_R] = 2147483596;  /* -100: mirrored servo */
   run_for(2 * PERIOD);
-  CHECK(fabsf(st->pose[0] - x0) < 0.05f, "odometry jumped %f m", (double)(st->pose[0] - x0));
-  CHECK(fabsf(st->pose[0] - x0) > 0.005f, "the 100 ticks were lost");
+  CHECK(fabsf(st->x - x0) < 0.05f, "odometry jumped %f m", (double)(st->x - x0));
+  CHECK(fabsf(st->x - x0) > 0.005f, "the 100 ticks were lost");
 }
 
 /* ---- tracking --------------------------------------------------------------------- */
@@ -381,16 +381,16 @@ static void track_propagates_the_latest_due_point(void) {
   const float q2[3] = {0.04f, 0.0f, 0.0f};
   CHECK(balbot_push_reference(t1 + 200000u, q2, mu), "point refused");
   run_for(50000);
-  CHECK(fabsf(st->qr[0]) < 1e-6f, "reference moved before its time");
+  CHECK(fabsf(st->x_ref) < 1e-6f, "reference moved before its time");
   run_for(150000); /* 100 ms past the first point */
   balbot_heartbeat();
-  CHECK(fabsf(st->qr[0] - 0.02f) < 2e-3f, "x_ref %f, expected ~0.02", (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref - 0.02f) < 2e-3f, "x_ref %f, expected ~0.02", (double)st->x_ref);
   CHECK(!(st->faults & BALBOT_FAULT_TRACK_STARVED), "starved with a point queued");
   run_for(300000); /* past both: propagating the last one, nothing queued */
   balbot_heartbeat();
   run_for(300000); /* x_ref ~0.04 + 0.2 * 0.4 */
   CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "not flagged as starved");
-  CHECK(st->qr[0] > 0.1f, "x_ref %f: last point not propagated", (double)st->qr[0]);
+  CHECK(st->x_ref > 0.1f, "x_ref %f: last point not propagated", (double)st->x_ref);
 }
 
 static void onboard_from_a_stale_point_starts_where_the_robot_is(void) {
@@ -404,8 +404,8 @@ static void onboard_from_a_stale_point_starts_where_the_robot_is(void) {
   }
   CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
   run_for(100000);
-  CHECK(fabsf(st->qr[0] - st->pose[0] - 0.02f) < 0.005f,
-        "x_ref %f vs x %f: not started from here", (double)st->qr[0], (double)st->pose[0]);
+  CHECK(fabsf(st->x_ref - st->x - 0.02f) < 0.005f,
+        "x_ref %f vs x %f: not started from here", (double)st->x_ref, (double)st->x);
 }
 
 static void a_restarted_point_stream_replaces_the_queue(void) {
@@ -420,8 +420,8 @@ static void a_restarted_point_stream_replaces_the_queue(void) {
   const float q0[3] = {-5.0f, 0.0f, 0.0f}; /* older than the newest: a new stream */
   balbot_push_reference(t + 10000u, q0, mu);
   run_for(50000);
-  CHECK(fabsf(st->qr[0] + 5.0f) < 1e-6f, "x_ref %f, expected the new stream's -5",
-        (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref + 5.0f) < 1e-6f, "x_ref %f, expected the new stream's -5",
+        (double)st->x_ref);
   CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "old points still queued");
 }
 
@@ -435,8 +435,8 @@ static void onboard_starts_from_the_last_point_and_keeps_going(void) {
     run_for(100000);
     balbot_heartbeat();
   }
-  CHECK(fabsf(st->qr[2] - (0.5f + 0.2f * 3.0f)) < 0.02f, "theta_ref %f", (double)st->qr[2]);
-  const float d = hypotf(st->qr[0] - 1.0f, st->qr[1] - 2.0f);
+  CHECK(fabsf(st->theta_ref - (0.5f + 0.2f * 3.0f)) < 0.02f, "theta_ref %f", (double)st->theta_ref);
+  const float d = hypotf(st->x_ref - 1.0f, st->y_ref - 2.0f);
   /* chord of the arc: 2 (v/w) sin(w t / 2) = 0.2955 m */
   CHECK(fabsf(d - 0.2955f) < 0.01f, "travelled %f m, expected 0.2955", (double)d);
 }
@@ -652,7 +652,7 @@ static void reentering_track_never_chases_an_overdue_point(void) {
   CHECK(balbot_set_mode(BALBOT_MODE_TRACK), "track refused");
   run_for(200000);
   CHECK(fabsf(st->v_ref) < 1e-6f, "v_ref %f: chasing a stale point", (double)st->v_ref);
-  CHECK(fabsf(st->qr[0]) < 1.0f, "x_ref %f m away", (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref) < 1.0f, "x_ref %f m away", (double)st->x_ref);
   CHECK(abs(fake.wheel_goal[0]) < 50 && abs(fake.wheel_goal[1]) < 50, "wheel goals %d %d",
         (int)fake.wheel_goal[0], (int)fake.wheel_goal[1]);
   CHECK(st->faults & BALBOT_FAULT_TRACK_STARVED, "not flagged as starved");
@@ -689,8 +689,8 @@ static void a_resent_point_does_not_wipe_the_queue(void) {
   const float q3[3] = {0.03f, 0.0f, 0.0f}; /* the newest again (a re-send) */
   CHECK(balbot_push_reference(t + 60000u, q3, mu), "re-sent point refused");
   run_for(30000); /* the first point is due */
-  CHECK(fabsf(st->qr[0] - 0.01f) < 1e-6f, "x_ref %f: queue wiped by a re-send",
-        (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref - 0.01f) < 1e-6f, "x_ref %f: queue wiped by a re-send",
+        (double)st->x_ref);
   CHECK(!(st->faults & BALBOT_FAULT_TRACK_STARVED), "starved: queue wiped by a re-send");
 }
 
@@ -704,9 +704,9 @@ static void track_to_onboard_starts_from_the_due_point_not_the_furthest(void) {
   run_for(110000); /* 100 ms past the due point */
   CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
   run_for(100000);
-  CHECK(fabsf(st->qr[0] - 0.04f) < 0.01f, "x_ref %f, expected ~0.04 (not 5)", (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref - 0.04f) < 0.01f, "x_ref %f, expected ~0.04 (not 5)", (double)st->x_ref);
   heartbeat_for(2000000u); /* across the 1 s re-base */
-  CHECK(fabsf(st->qr[0] - 0.44f) < 0.03f, "x_ref %f, expected ~0.44", (double)st->qr[0]);
+  CHECK(fabsf(st->x_ref - 0.44f) < 0.03f, "x_ref %f, expected ~0.44", (double)st->x_ref);
 }
 
 static void onboard_with_only_a_future_point_starts_from_here(void) {
@@ -716,8 +716,8 @@ static void onboard_with_only_a_future_point_starts_from_here(void) {
   balbot_push_reference(fake.now_us + 5000000u, q, mu);
   CHECK(balbot_set_mode(BALBOT_MODE_ONBOARD), "onboard refused");
   heartbeat_for(1500000u); /* across the re-base: now - t_us must not wrap */
-  CHECK(fabsf(st->qr[0] - st->pose[0] - 0.3f) < 0.03f, "x_ref %f vs x %f: jumped ahead",
-        (double)st->qr[0], (double)st->pose[0]);
+  CHECK(fabsf(st->x_ref - st->x - 0.3f) < 0.03f, "x_ref %f vs x %f: jumped ahead",
+        (double)st->x_ref, (double)st->x);
 }
 
 static void r2_over_r1_beyond_the_stability_limit_is_refused(void) {
@@ -767,7 +767,7 @@ static void a_nan_imu_reading_stops_the_wheels(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
   run_for(100000);
-  const float x0 = st->pose[0], y0 = st->pose[1];
+  const float x0 = st->x, y0 = st->y;
   fake.imu.rpy_deg[1] = NAN;
   run_for(2 * PERIOD);
   CHECK(st->faults & BALBOT_FAULT_IMU, "no imu fault for a NaN pitch");
@@ -778,7 +778,7 @@ static void a_nan_imu_reading_stops_the_wheels(void) {
   fake.imu.rpy_deg[0] = INFINITY;
   run_for(2 * PERIOD);
   CHECK(!fake.wheels_on && (st->faults & BALBOT_FAULT_IMU), "driving with an infinite roll");
-  CHECK(isfinite(st->pose[0]) && st->pose[0] == x0 && st->pose[1] == y0, "pose lost");
+  CHECK(isfinite(st->x) && st->x == x0 && st->y == y0, "pose lost");
   fake.imu.rpy_deg[0] = 0.0f;
   run_for(100000);
   CHECK(!fake.wheels_on, "re-armed by itself after the NaN");
