@@ -385,6 +385,11 @@ MUTATIONS: list[Mutation] = [
               "test_a_web_page_cannot_drive_the_robot_through_the_link",),
              "any page in the browser can POST to 127.0.0.1:5790: frames in its body must not "
              "reach the robot"),
+    Mutation("telemetry-last-value-not-sent", "codegen/templates/firmware/balbot_telemetry.h.j2",
+             "{%- for name in sent %}",
+             "{%- for name in sent[:-1] %}",
+             ("tests/firmware/test_telemetry_generated.py",),
+             "a value added to TELEMETRY and the spec must reach the wire with no hand edit"),
 ]
 
 
