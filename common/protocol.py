@@ -42,8 +42,11 @@ if _gen.SOURCE_SHA256 != SPEC.source_sha256:
 BY_NAME: dict[str, type] = {cls.NAME: cls for cls in MESSAGES.values()}
 ENUMS: dict[str, type] = {e.name: getattr(_gen, e.class_name) for e in SPEC.enums.values()}
 
+# The spec's [constants] (PARAM_COMMIT_CONFIRM, ...), under the generated module's names.
+CONSTANTS: dict[str, int] = {c.name.upper(): getattr(_gen, c.name.upper()) for c in SPEC.constants}
+
 __all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MAX_RAW", "MESSAGES", "BY_NAME",
-           "ENUMS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
+           "ENUMS", "CONSTANTS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
            "encode", "encode_payload", "decode_raw", "cobs_encode", "cobs_decode", "crc16",
            "frame_crc", "fault_names", "enum_name", "to_dict", "FrameError",
            "decode_batch", "Batch", "record_dtype", "encode_many", *_gen.__all__]

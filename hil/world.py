@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from balbot.codegen.protocol import load as load_protocol
 from balbot.codegen.robot import Robot
 from balbot.common.truth_layout import TRUTH
 
@@ -30,7 +31,7 @@ __all__ = ["World", "Fault", "FaultError", "parse_fault", "fault_values", "PLACE
            "EmuConfig", "EmuRecord", "EmuStats", "TRUTH_FIELDS"]
 
 # codegen/protocol.toml [limits]: the OpenCR's CDC TX buffer drains once per 1 ms USB frame
-USB_BYTES_PER_MS = 2048
+USB_BYTES_PER_MS = load_protocol().usb_tx_buffer
 TRUTH_FIELDS = TRUTH
 
 

@@ -193,8 +193,8 @@ MUTATIONS: list[Mutation] = [
               "test_fuzz_counts_a_failing_fuzzer_even_without_a_crash_file",),
              "libFuzzer exits non-zero without a crash-* file on OOM, leaks, timeouts"),
     Mutation("rearm-without-accelerometer", "firmware/core/balbot.c",
-             "fabsf(g.st.att[0]) < rearm && fabsf(g.acc_tilt) < rearm &&",
-             "fabsf(g.st.att[0]) < rearm &&",
+             "fabsf(g.st.pitch) < rearm && fabsf(g.acc_tilt) < rearm &&",
+             "fabsf(g.st.pitch) < rearm &&",
              ("tests/firmware/test_core.py::test_core["
               "the_accelerometer_refuses_a_robot_tilted_at_boot_whatever_the_settle_setting]",),
              "with att_settle_s = 0 and cIMU's pitch, only the accelerometer sees a robot "
@@ -393,6 +393,11 @@ MUTATIONS: list[Mutation] = [
              "issue 23: state_next built positionally let two swapped entries through (only "
              "its length was checked); the attitude block's a_fwd and pitch_rate_dot would read "
              "each other's previous value"),
+    Mutation("telemetry-last-value-not-sent", "codegen/templates/firmware/balbot_telemetry.h.j2",
+             "{%- for name in sent %}",
+             "{%- for name in sent[:-1] %}",
+             ("tests/firmware/test_telemetry_generated.py",),
+             "a value added to TELEMETRY and the spec must reach the wire with no hand edit"),
 ]
 
 
