@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import casadi as ca
 import pytest
@@ -17,7 +18,7 @@ from balbot.codegen import controllers, firmware
 from balbot.codegen import protocol as proto
 from balbot.codegen.protocol import emit_py
 from balbot.codegen.robot import load as load_robot
-from balbot.host import protocol as P
+from balbot.common import protocol as P
 
 from tests.codegen.cnative import cc
 from tests.firmware.build import HERE, WARNINGS, compile_c
@@ -68,6 +69,19 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> tuple[str, Path]:
     return out, spec
 
 
+def _module(path: Path, name: str) -> Any:
+    """Import a rendered message module from its file (registered: dataclasses need it)."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def test_only_telemetry_and_the_spec_name_the_new_value(run: tuple[str, Path]) -> None:
     """The hand-written sources say nothing about it: it reached the C by generation."""
     for name in firmware._CORE_FILES:
@@ -84,7 +98,7 @@ def test_the_new_value_reaches_status_and_wire(run: tuple[str, Path]) -> None:
     assert tilt == pytest.approx(math.degrees(pitch), rel=1e-5)
     # the host's codec generated from the same spec copy decodes it from the robot's bytes
     model = proto.parse(spec)
-    gen = emit_py.load_module(model, "tests_tel_extra_proto")
+    gen = _module(emit_py.generate(model, run[1].parent / "py")[0], "tests_tel_extra_proto")
     tel_id = model.by_name["telemetry"].id
     frames = [P.cobs_decode(c) for c in bytes.fromhex(lines["tx"]).split(b"\0") if c]
     tel = [gen.TelemetryMsg.unpack(f[2:-2]) for f in frames if f[0] == tel_id]

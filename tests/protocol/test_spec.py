@@ -108,7 +108,7 @@ def test_bad_spec_is_reported_at_its_file_and_line(fixture: str, line: int,
 def test_commit_confirm_word_is_cmit_in_both_generated_codecs(tmp_path: Path) -> None:
     """The one definition ([constants] param_commit_confirm) reaches the C header and the
     Python codec; the word is the ASCII 'CMIT' read little endian (issue 9)."""
-    from balbot.host import protocol as P
+    from balbot.common import protocol as P
     word = int.from_bytes(b"CMIT", "little")
     assert word == 0x54494D43 and P.PARAM_COMMIT_CONFIRM == word
     header = protocol.generate_c(tmp_path)[0].read_text()
