@@ -163,15 +163,16 @@ class Emulator:
     def _open_bus(self) -> None:
         """hil/dxl_bus.py serves the Protocol 2.0 side with the servo's access rules; the C
         world owns the tables the firmware uses. The Python tables start as the C defaults
-        are replaced by them (one source of the defaults: dxl_bus), are refreshed from C
-        before every packet batch and written back after every accepted write."""
-        from balbot.hil import dxl_bus as D
+        are replaced by them (one source of the defaults: dxl_control_table), are refreshed
+        from C before every packet batch and written back after every accepted write."""
+        from balbot.hil.dxl_bus import DxlBus
+        from balbot.hil.dxl_servo import robot_servos
 
-        self.servos = D.robot_servos(self.robot)
+        self.servos = robot_servos(self.robot)
         for role, s in enumerate(self.servos):
             self.world.servo_poke(role, 0, bytes(s.table))
             s.on_write = self._servo_written
-        self.bus = D.DxlBus(self.servos, fd=self.dxl.master if self.dxl else None)
+        self.bus = DxlBus(self.servos, fd=self.dxl.master if self.dxl else None)
         self.world.boot()
 
     def _servo_written(self, servo: Any, addr: int, length: int) -> None:

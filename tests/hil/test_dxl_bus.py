@@ -9,20 +9,11 @@ from collections.abc import Iterator
 
 import pytest
 from balbot.codegen.robot import load
-from balbot.hil.dxl_bus import (
-    ALERT,
-    Addr,
-    DxlBus,
-    Err,
-    Inst,
-    Servo,
-    crc16,
-    instruction_packet,
-    open_pty,
-    robot_servos,
-    stuff,
-    unstuff,
-)
+from balbot.hil.dxl_bus import DxlBus
+from balbot.hil.dxl_control_table import Addr
+from balbot.hil.dxl_packet import ALERT, Err, Inst, crc16, instruction_packet, stuff, unstuff
+from balbot.hil.dxl_servo import Servo, robot_servos
+from balbot.hil.pty import open_pty
 from dynamixel_sdk import (
     COMM_RX_TIMEOUT,
     COMM_SUCCESS,

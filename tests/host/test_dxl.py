@@ -9,7 +9,10 @@ from collections.abc import Iterator
 
 import pytest
 from balbot.cli.main import main
-from balbot.hil.dxl_bus import Addr, DxlBus, Servo, open_pty
+from balbot.hil.dxl_bus import DxlBus
+from balbot.hil.dxl_control_table import Addr
+from balbot.hil.dxl_servo import Servo
+from balbot.hil.pty import open_pty
 from balbot.host import dxl
 from balbot.host.errors import NoAnswerError, PortError
 from dynamixel_sdk import port_handler
