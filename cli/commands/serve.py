@@ -216,11 +216,12 @@ def run(args: argparse.Namespace) -> int:
         open_recorder,
         param_table,
     )
-    from balbot.host.server import DEFAULT_LISTEN, Server, is_loopback, parse_address
+    from balbot.host.serve_auth import is_loopback, parse_address
+    from balbot.host.server import DEFAULT_LISTEN, Server
 
     listen = parse_address(args.listen, DEFAULT_LISTEN[1])
     from balbot.cli.main import read_token_file
-    from balbot.host.server import check_token
+    from balbot.host.serve_auth import check_token
 
     if args.token and not args.token_file:
         print("warning: --token shows in ps to every user of this machine: use "

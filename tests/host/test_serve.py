@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from balbot.common import protocol as P
+from balbot.host import serve_hub
 from balbot.host import server as server_mod
 from balbot.host.errors import PortError
 from balbot.host.link import Robot
@@ -341,10 +342,10 @@ def test_the_hub_holds_a_client_to_8_requests_in_flight_and_50_per_second(
     from types import SimpleNamespace
 
     clock = [1000.0]
-    monkeypatch.setattr(server_mod, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    monkeypatch.setattr(serve_hub, "time", SimpleNamespace(monotonic=lambda: clock[0]))
     sent: list[bytes] = []
-    hub = server_mod.Hub(lambda data: sent.append(data) or True)
-    client = server_mod.Client("flooder")
+    hub = serve_hub.Hub(lambda data: sent.append(data) or True)
+    client = serve_hub.Client("flooder")
     hub.attach(client)
     get = [P.encode(P.ParamGetMsg(id=0), k & 0xFF) for k in range(200)]
     hub.from_client(client, b"".join(get))
