@@ -32,6 +32,7 @@ import ssl
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 from collections.abc import Callable
 from typing import Any
@@ -161,6 +162,10 @@ class Server:
                        robot_room=lambda: self._tx.qsize() < _TX_ROOM, log=self.log)
         self._auth_failures: dict[str, tuple[int, float]] = {}   # peer -> (count, until)
         self.reconnects = 0
+        #: A bug that stopped the server (not a missing port: that is retried); the CLI
+        #: raises it. None while serving.
+        self.error: Exception | None = None
+        self._shut = False
         self._ser: Any = None
         self._ser_lock = threading.Lock()
         self._tx: queue.Queue[bytes] = queue.Queue(maxsize=1024)
@@ -232,8 +237,9 @@ class Server:
         return robot
 
     def close(self) -> None:
-        if self._closed.is_set():
+        if self._shut:
             return
+        self._shut = True
         self._closed.set()
         self._wakeup()
         for lp in self._local:
@@ -290,7 +296,23 @@ class Server:
                 self.hub.pump()
 
     def _serial_loop(self) -> None:
-        from balbot.host.errors import PortError
+        try:
+            self._serial_rx()
+        except Exception as exc:  # noqa: BLE001 - a bug: stop loudly, not silently
+            self._fail(exc)
+
+    def _fail(self, exc: Exception) -> None:
+        """Stop every loop and say why, traceback included; ``error`` keeps it (the
+        CLI raises it); close() still tidies up."""
+        self.error = exc
+        self.log("serve: stopping on an internal error:\n"
+                 + "".join(traceback.format_exception(exc)).rstrip())
+        self.hub.robot_reset(up=False)
+        self.hub.broadcast_log("error", "serve: internal error, stopping")
+        self._closed.set()
+        self._wakeup()
+
+    def _serial_rx(self) -> None:
         from balbot.host.link import open_port
 
         while not self._closed.is_set():
@@ -299,8 +321,13 @@ class Server:
             if ser is None:
                 try:
                     ser = open_port(self.port, self.baudrate)
+                except OSError:   # PortError, serial.SerialException: not there (yet)
+                    self._closed.wait(_RECONNECT_S)
+                    continue
+                try:
                     ser.write(b"\x00")
-                except (PortError, OSError, Exception):  # noqa: BLE001 - keep trying
+                except OSError:   # gone again at once: closed, or the retry finds it busy
+                    ser.close()
                     self._closed.wait(_RECONNECT_S)
                     continue
                 with self._ser_lock:

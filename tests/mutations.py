@@ -378,6 +378,14 @@ MUTATIONS: list[Mutation] = [
              ("tests/host/test_track.py::"
               "test_robot_telemetry_counts_its_duration_in_robot_time",),
              "Robot.telemetry(duration) counts the robot's t_ms: 1 s is 50 frames at 50 Hz"),
+    Mutation("serve-retries-any-error", "host/server.py",
+             "                except OSError:   # PortError, serial.SerialException: not "
+             "there (yet)",
+             "                except Exception:  # noqa: BLE001",
+             ("tests/host/test_serve.py::"
+              "test_a_bug_in_open_port_stops_the_server_instead_of_being_retried",),
+             "issue 23: a TypeError inside open_port was retried every 0.5 s for ever, the "
+             "server silently without its robot"),
     Mutation("serve-takes-http-requests", "host/server.py",
              "                if _HTTP_METHOD.match(buf):",
              "                if False:",

@@ -313,10 +313,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(server: Any, robot: Any, publisher: Any, stamper: Any, timeout: float) -> None:
-    """Until Ctrl-C / SIGTERM: publish telemetry; after a reconnect, handshake again (a
-    different firmware may have been flashed meanwhile: then stop)."""
+    """Until Ctrl-C / SIGTERM or a bug that stopped the server: publish telemetry; after a
+    reconnect, handshake again (a different firmware may have been flashed meanwhile:
+    then stop)."""
     seen_reconnects = server.reconnects
     while True:
+        if server.error is not None:      # its traceback is in the server's log
+            raise BalbotError(f"serve stopped on an internal error: {server.error!r}")
         tel = robot.read_telemetry(timeout=0.5)
         if tel is not None and publisher is not None:
             st = stamper.stamp(tel)

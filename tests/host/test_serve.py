@@ -559,6 +559,34 @@ def test_the_server_reconnects_when_the_board_comes_back(tmp_path: Path) -> None
             assert [t for _, _, t in r.logs][:1] == ["serve: robot link lost, reconnecting"]
 
 
+def test_a_bug_in_open_port_stops_the_server_instead_of_being_retried(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only "the port is not there (yet)" (PortError, OSError) is retried every 0.5 s; a
+    TypeError from open_port is a bug: tried once, logged with its traceback, kept in
+    ``error``, and the serial thread ends instead of retrying it for ever."""
+    from balbot.host import link
+
+    real, calls = link.open_port, []
+
+    def open_port(port: str, *args, **kwargs):
+        calls.append(port)
+        if len(calls) == 1:                    # the first open (start) works
+            return real(port, *args, **kwargs)
+        raise TypeError("open_port() bug")
+
+    monkeypatch.setattr(link, "open_port", open_port)
+    logs: list[str] = []
+    board = FakeRobot().__enter__()
+    with Server(board.port, listen=("127.0.0.1", 0), log=logs.append).start() as srv:
+        rx = next(t for t in srv._threads if t.name == "serve-serial-rx")
+        board.__exit__(None, None, None)       # unplugged: the serial thread reopens
+        rx.join(timeout=10.0)                  # a guard, not a measurement
+        assert not rx.is_alive()
+        assert calls == [board.port, board.port]
+        assert isinstance(srv.error, TypeError)
+        assert any("TypeError: open_port() bug" in line for line in logs)
+
+
 def test_listening_beyond_loopback_without_a_token_is_one_line() -> None:
     env = {k: v for k, v in os.environ.items() if k != "BALBOT_TOKEN"}
     r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
