@@ -317,7 +317,8 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
     plant_src, nx = render_plant(plant_robot, plant_dir, runtime=not baked_plant)
     if core is None:
         core = (core_provider or firmware_sources)(robot, gen / "firmware")
-    emu_src = [EMU_DIR / "emu_world.c", EMU_DIR / "emu_hal.c"]
+    # every C file of the emulator's folder, but the drivers (main()s) other kinds add
+    emu_src = sorted(p for p in EMU_DIR.glob("*.c") if p.name not in DRIVERS.values())
     if DRIVERS[kind]:
         emu_src.append(EMU_DIR / DRIVERS[kind])
     sources = [*core.sources, *emu_src, *plant_src]

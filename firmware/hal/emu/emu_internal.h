@@ -1,4 +1,5 @@
-/* Internal state of the emulated OpenCR, shared by emu_world.c and emu_hal.c only. */
+/* Internal state of the emulated OpenCR, shared by the emulator's own C files only
+ * (emu_world.c and the files it steps, emu_hal.c). */
 #ifndef BALBOT_EMU_INTERNAL_H
 #define BALBOT_EMU_INTERNAL_H
 
@@ -98,13 +99,38 @@ typedef struct {
 
 extern emu_world_t emu_w;
 
+/* Little-endian control-table fields of 1, 2 or 4 bytes. */
+static inline void emu_ct_put(uint8_t *t, uint16_t addr, uint32_t v, int len) {
+  for (int i = 0; i < len; i++) t[addr + i] = (uint8_t)(v >> (8 * i));
+}
+
+static inline uint32_t emu_ct_get(const uint8_t *t, uint16_t addr, int len) {
+  uint32_t v = 0;
+  for (int i = 0; i < len; i++) v |= (uint32_t)t[addr + i] << (8 * i);
+  return v;
+}
+
+/* emu_world.c */
 void emu_advance_to(uint64_t t_us);
+/* emu_rng.c */
+void emu_rng_seed(emu_rng_t *r, uint64_t seed);
 uint64_t emu_rng_next(emu_rng_t *r);
 double emu_rng_uniform(emu_rng_t *r);
-size_t emu_fifo_push(emu_fifo_t *f, const uint8_t *b, size_t n);
-size_t emu_fifo_pop(emu_fifo_t *f, uint8_t *b, size_t n);
+double emu_rng_normal(emu_rng_t *r);
+/* emu_servos.c */
+void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg);
 bool emu_servo_hears(int role); /* answers the firmware's packets */
 int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
 void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
+/* emu_usb.c */
+size_t emu_fifo_push(emu_fifo_t *f, const uint8_t *b, size_t n);
+size_t emu_fifo_pop(emu_fifo_t *f, uint8_t *b, size_t n);
+void emu_usb_step(void);    /* per plant step: the IN endpoint moves bytes to the host */
+/* emu_imu.c */
+void emu_imu_update(void);  /* one cIMU::update() at the plant state */
+/* emu_faults.c */
+void emu_apply_due_events(void);
+/* emu_records.c */
+void emu_record_step(void); /* per plant step: a truth record when one is due */
 
 #endif /* BALBOT_EMU_INTERNAL_H */
