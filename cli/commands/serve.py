@@ -318,8 +318,8 @@ def _serve(server: Any, robot: Any, publisher: Any, stamper: Any, timeout: float
     then stop)."""
     seen_reconnects = server.reconnects
     while True:
-        if server.error is not None:      # its traceback is in the server's log
-            raise BalbotError(f"serve stopped on an internal error: {server.error!r}")
+        if server.error is not None:      # a bug (traceback in the server's log): exit 1
+            raise server.error
         tel = robot.read_telemetry(timeout=0.5)
         if tel is not None and publisher is not None:
             st = stamper.stamp(tel)

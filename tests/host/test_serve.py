@@ -587,6 +587,18 @@ def test_a_bug_in_open_port_stops_the_server_instead_of_being_retried(
         assert any("TypeError: open_port() bug" in line for line in logs)
 
 
+def test_the_serve_loop_ends_on_the_bug_that_stopped_its_server() -> None:
+    """`balbot serve` raises Server.error (main's internal-error exit, 1) instead of
+    looking alive without its robot; it checks before it reads (robot=None here)."""
+    from types import SimpleNamespace
+
+    from balbot.cli.commands.serve import _serve
+
+    server = SimpleNamespace(reconnects=0, error=TypeError("open_port() bug"))
+    with pytest.raises(TypeError, match="open_port"):
+        _serve(server, robot=None, publisher=None, stamper=None, timeout=1.0)
+
+
 def test_listening_beyond_loopback_without_a_token_is_one_line() -> None:
     env = {k: v for k, v in os.environ.items() if k != "BALBOT_TOKEN"}
     r = subprocess.run([sys.executable, "-m", "balbot.cli.main", "serve", "--port",
