@@ -217,11 +217,12 @@ def run(args: argparse.Namespace) -> int:
         open_recorder,
         param_table,
     )
-    from balbot.host.server import DEFAULT_LISTEN, Server, is_loopback, parse_address
+    from balbot.host.serve_auth import is_loopback, parse_address
+    from balbot.host.server import DEFAULT_LISTEN, Server
 
     listen = parse_address(args.listen, DEFAULT_LISTEN[1])
     from balbot.cli.main import read_token_file
-    from balbot.host.server import check_token
+    from balbot.host.serve_auth import check_token
 
     if args.token and not args.token_file:
         print("warning: --token shows in ps to every user of this machine: use "
@@ -313,10 +314,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _serve(server: Any, robot: Any, publisher: Any, stamper: Any, timeout: float) -> None:
-    """Until Ctrl-C / SIGTERM: publish telemetry; after a reconnect, handshake again (a
-    different firmware may have been flashed meanwhile: then stop)."""
+    """Until Ctrl-C / SIGTERM or a bug that stopped the server: publish telemetry; after a
+    reconnect, handshake again (a different firmware may have been flashed meanwhile:
+    then stop)."""
     seen_reconnects = server.reconnects
     while True:
+        if server.error is not None:      # a bug (traceback in the server's log): exit 1
+            raise server.error
         tel = robot.read_telemetry(timeout=0.5)
         if tel is not None and publisher is not None:
             st = stamper.stamp(tel)

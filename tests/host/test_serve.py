@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 from balbot.common import protocol as P
+from balbot.host import serve_hub
 from balbot.host import server as server_mod
 from balbot.host.errors import PortError
 from balbot.host.link import Robot
@@ -341,10 +342,10 @@ def test_the_hub_holds_a_client_to_8_requests_in_flight_and_50_per_second(
     from types import SimpleNamespace
 
     clock = [1000.0]
-    monkeypatch.setattr(server_mod, "time", SimpleNamespace(monotonic=lambda: clock[0]))
+    monkeypatch.setattr(serve_hub, "time", SimpleNamespace(monotonic=lambda: clock[0]))
     sent: list[bytes] = []
-    hub = server_mod.Hub(lambda data: sent.append(data) or True)
-    client = server_mod.Client("flooder")
+    hub = serve_hub.Hub(lambda data: sent.append(data) or True)
+    client = serve_hub.Client("flooder")
     hub.attach(client)
     get = [P.encode(P.ParamGetMsg(id=0), k & 0xFF) for k in range(200)]
     hub.from_client(client, b"".join(get))
@@ -556,6 +557,46 @@ def test_the_server_reconnects_when_the_board_comes_back(tmp_path: Path) -> None
                 assert len(_drain(r, 5)) == 5
             # the lost/back notices reached the client as robot log lines
             assert [t for _, _, t in r.logs][:1] == ["serve: robot link lost, reconnecting"]
+
+
+def test_a_bug_in_open_port_stops_the_server_instead_of_being_retried(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only "the port is not there (yet)" (PortError, OSError) is retried every 0.5 s; a
+    TypeError from open_port is a bug: tried once, logged with its traceback, kept in
+    ``error``, and the serial thread ends instead of retrying it for ever."""
+    from balbot.host import link
+
+    real, calls = link.open_port, []
+
+    def open_port(port: str, *args, **kwargs):
+        calls.append(port)
+        if len(calls) == 1:                    # the first open (start) works
+            return real(port, *args, **kwargs)
+        raise TypeError("open_port() bug")
+
+    monkeypatch.setattr(link, "open_port", open_port)
+    logs: list[str] = []
+    board = FakeRobot().__enter__()
+    with Server(board.port, listen=("127.0.0.1", 0), log=logs.append).start() as srv:
+        rx = next(t for t in srv._threads if t.name == "serve-serial-rx")
+        board.__exit__(None, None, None)       # unplugged: the serial thread reopens
+        rx.join(timeout=10.0)                  # a guard, not a measurement
+        assert not rx.is_alive()
+        assert calls == [board.port, board.port]
+        assert isinstance(srv.error, TypeError)
+        assert any("TypeError: open_port() bug" in line for line in logs)
+
+
+def test_the_serve_loop_ends_on_the_bug_that_stopped_its_server() -> None:
+    """`balbot serve` raises Server.error (main's internal-error exit, 1) instead of
+    looking alive without its robot; it checks before it reads (robot=None here)."""
+    from types import SimpleNamespace
+
+    from balbot.cli.commands.serve import _serve
+
+    server = SimpleNamespace(reconnects=0, error=TypeError("open_port() bug"))
+    with pytest.raises(TypeError, match="open_port"):
+        _serve(server, robot=None, publisher=None, stamper=None, timeout=1.0)
 
 
 def test_listening_beyond_loopback_without_a_token_is_one_line() -> None:
