@@ -143,7 +143,7 @@ class Hub:
         self._write_robot = write_robot
         self._robot_room = robot_room or (lambda: True)
         self._on_param_value = on_param_value
-        self._log = log or (lambda text: None)
+        self._log = log or (lambda _text: None)
         self.max_in_flight = max_in_flight
         self.clients: list[Client] = []
         self.controller: Client | None = None
@@ -249,7 +249,7 @@ class Hub:
             self._notify(client, "warn", f"serve: {NOT_IN_CONTROL}: {frame.name} dropped")
         return False
 
-    def _held(self, client: Client, name: str, now: float) -> bool:
+    def _held(self, client: Client, name: str) -> bool:
         """Whether ``client``'s next frame (``name``) must wait (see the class doc)."""
         if name in STREAMS:
             return False
@@ -274,7 +274,7 @@ class Hub:
                 n = len(self.clients)
                 for i in range(n):
                     c = self.clients[(self._rr + i) % n]
-                    if not c.outq or self._held(c, c.outq[0].name, now):
+                    if not c.outq or self._held(c, c.outq[0].name):
                         continue
                     if not self._robot_room():
                         return
