@@ -406,6 +406,20 @@ MUTATIONS: list[Mutation] = [
              "{%- for name in sent[:-1] %}",
              ("tests/firmware/test_telemetry_generated.py",),
              "a value added to TELEMETRY and the spec must reach the wire with no hand edit"),
+    Mutation("common-imports-host", "common/pacing.py",
+             "from balbot.codegen.robot import load as load_robot\n",
+             "from balbot.codegen.robot import load as load_robot\n"
+             "from balbot.host import errors as _errors  # noqa: F401\n",
+             ("tests/test_layers.py::test_the_checkout_keeps_its_layers",),
+             "issue 23: the shared layer reaching up into host is what made host and hil "
+             "import each other"),
+    Mutation("lockstep-imports-batch", "hil/lockstep.py",
+             "from balbot.hil.run_rows import run_row\n",
+             "from balbot.hil.run_rows import run_row\n"
+             "from balbot.hil import batch as _batch  # noqa: F401\n",
+             ("tests/test_layers.py::test_the_checkout_keeps_its_layers",),
+             "issue 23: batch.py and the calibration imported each other; a cycle inside hil "
+             "must be found too"),
 ]
 
 
@@ -421,8 +435,14 @@ def _copy(dest: Path) -> None:
         shutil.copy2(ROOT / f, dest / f)
     # The copy's own sources as `balbot.*` (the editable install points at ROOT): links in
     # the copy's balbot/ folder, which is first on sys.path when pytest runs there.
-    for pkg in ("codegen", "host", "hil", "firmware"):
-        (dest / "balbot" / pkg).symlink_to(dest / pkg, target_is_directory=True)
+    # Which folders: pyproject's package-dir mapping (a hand-kept list missed common/, cli/).
+    import tomllib
+
+    dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    for name, folder in dirs.items():
+        if name.count(".") == 1:                    # balbot.X -> X/
+            (dest / "balbot" / name.split(".")[1]).symlink_to(dest / folder,
+                                                               target_is_directory=True)
 
 
 def _apply(dest: Path, m: Mutation) -> None:
