@@ -39,3 +39,15 @@ def test_no_crash_and_any_speed_passes(monkeypatch: pytest.MonkeyPatch, tmp_path
 def test_a_missing_crash_count_fails(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     _fake_modules(monkeypatch, {"emulator_realtime_factor": 3.0})
     assert bench.main(["--only", "bench_emulator", "--out", str(tmp_path / "b.json")]) == 1
+
+
+def test_the_sweep_rates_are_medians_and_the_efficiency_their_ratio_to_all_cores() -> None:
+    from tests.bench.bench_sweep import throughput
+
+    # 60 robot-s per window; the sweep's windows 0.1 / 0.3 / 0.2 s -> median 0.2 s: 300
+    # robot-s/s (the best window would say 600); single runs 0.9 / 0.4 / 0.5 s -> median
+    # 0.5 s: 120; on 2 cores 300 / (2 x 120) = 1.25
+    f = throughput(60.0, [0.1, 0.3, 0.2], [0.9, 0.4, 0.5], cores=2)
+    assert f == {"sweep_robot_seconds_per_s": 300.0,
+                 "sweep_single_run_robot_seconds_per_s": 120.0,
+                 "sweep_parallel_efficiency": 1.25}

@@ -7,7 +7,12 @@ Keys:
 - ``envelope_*``: examples/sweep.toml with its seed, every parameter today's plant has
   (``envelope_skipped_params``: the ones it lacks yet). P95 over the surviving runs.
 - ``sweep_robot_seconds_per_s``: simulated robot-seconds per wall second, local engine, all
-  cores, library already built (the run rate; RATE_ROBOTS robots, best of RATE_TRIALS).
+  cores, library already built (the run rate; RATE_ROBOTS robots, the median of
+  RATE_TRIALS windows). ``sweep_single_run_robot_seconds_per_s``: the same jobs run one
+  after another in this process (hil.batch.run_one, one core, no runner or engine), the
+  median of RATE_TRIALS windows taken in turn with the sweep's (so both see the same load).
+  ``sweep_parallel_efficiency``: sweep / (cores x single run), how close the sweep is to
+  this machine's limit whatever its speed (1: every core runs robots all the time).
   ``sweep_plant_build_s``: what the envelope's wall time spent beyond running, per robot,
   on all cores: the plant parameters are given at run time (hil.plant.RUNTIME), so the 200
   robots share one library and this is that one build (when the sources changed) spread
@@ -30,12 +35,14 @@ from __future__ import annotations
 
 import os
 import re
+import statistics
 import time
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from balbot.hil.batch import run_one
 from balbot.hil.sweep import calibration, run_sweep, summarize
 from balbot.hil.sweep.engines import DaskEngine, LocalEngine
 from balbot.hil.sweep.spec import load_spec
@@ -46,7 +53,7 @@ EXAMPLE = PACKAGE_ROOT / "examples" / "sweep.toml"
 if not EXAMPLE.exists():                       # a checkout: examples/ is beside the package
     EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "sweep.toml"
 RATE_ROBOTS = 20                               # x 3 scenarios x 30 s, warm
-RATE_TRIALS = 3
+RATE_TRIALS = 5
 OVERHEAD_TRIALS = 2
 TABLE = Path("build/controller_comparison.md")
 
@@ -54,6 +61,24 @@ TABLE = Path("build/controller_comparison.md")
 def _timed(spec: Any, engine: Any) -> tuple[list[dict[str, Any]], float]:
     t0 = time.perf_counter()
     rows = run_sweep(spec, engine)
+    return rows, time.perf_counter() - t0
+
+
+def throughput(sim_s: float, sweep_walls: list[float], single_walls: list[float],
+               cores: int) -> dict[str, float]:
+    """The run-rate figures from windows of ``sim_s`` robot-seconds each: the sweep's on
+    all ``cores``, the single run's on one; medians, not the best (a quiet moment of a
+    shared machine is not its speed)."""
+    sweep = sim_s / statistics.median(sweep_walls)
+    single = sim_s / statistics.median(single_walls)
+    return {"sweep_robot_seconds_per_s": round(sweep, 1),
+            "sweep_single_run_robot_seconds_per_s": round(single, 1),
+            "sweep_parallel_efficiency": round(sweep / (cores * single), 3)}
+
+
+def _single_runs(jobs: list[Any]) -> tuple[list[dict[str, Any]], float]:
+    t0 = time.perf_counter()
+    rows = [run_one(j) for j in jobs]
     return rows, time.perf_counter() - t0
 
 
@@ -88,10 +113,24 @@ def run() -> dict[str, Any]:
         lqr_spec = replace(spec, controller="lqr")
         lqr = summarize(lqr_spec, run_sweep(lqr_spec, eng))
         # the run rate with the library built and the runners warm: the first RATE_ROBOTS
-        # robots again, best of RATE_TRIALS (a few seconds each on a shared machine)
+        # robots again, RATE_TRIALS windows of the sweep and of the same (calibrated) jobs
+        # in this process, in turn (a few seconds each on a shared machine)
         small = spec.with_robots(RATE_ROBOTS)
-        rows_small, wall_small = min((_timed(small, eng) for _ in range(RATE_TRIALS)),
-                                     key=lambda rw: rw[1])
+        jobs = small.jobs()
+        if spec.calibrate:          # cached above: the jobs the sweep runs
+            jobs = calibration.apply(jobs, calibration.calibrations(
+                jobs, eng, spec.time_limit_s, spec.retries))
+        sweep_walls, single_walls = [], []
+        for _ in range(RATE_TRIALS):
+            rows_small, w = _timed(small, eng)
+            sweep_walls.append(w)
+            single_rows, w = _single_runs(jobs)
+            single_walls.append(w)
+        if any(a[k] != b[k] and a[k] == a[k] for a, b in zip(rows_small, single_rows,
+                                                               strict=True)
+               for k in b.keys() & a.keys()):
+            raise RuntimeError("the single runs' rows differ from the sweep's")
+        wall_small = statistics.median(sweep_walls)
         cal_cpu = 0.0
         if spec.calibrate:          # the calibrations' own cost, library built
             calibration._CACHE.clear()
@@ -110,7 +149,7 @@ def run() -> dict[str, Any]:
         envelope_wall_s=round(wall, 1),
         envelope_lqr_survival_rate=round(lqr["survival_rate"], 4),
         envelope_lqr_p95_true_error_m=lqr["percentiles"]["final_position_error_m"]["p95"],
-        sweep_robot_seconds_per_s=round(sim_s / wall_small, 1),
+        **throughput(sim_s, sweep_walls, single_walls, cores),
         # what the envelope's wall time spent beyond running: building the 200 plants
         sweep_plant_build_s=round(max(0.0, cal_wall + wall - run_cpu * len(rows) / cores
                                       - cal_cpu * spec.robots / cores)
