@@ -215,7 +215,7 @@ PLACE_PITCH_MAX_DEG = 90.0
 class World:
     """The C world. Use :meth:`create` (build + load + init)."""
 
-    def __init__(self, lib_path: Path | str, robot: Robot, *, seed: int = 0,
+    def __init__(self, lib_path: Path | str | C.CDLL, robot: Robot, *, seed: int = 0,
                  plant_robot: Robot | None = None,
                  x0: np.ndarray | None = None, poll_us: int = 50, bus_timeout_us: int = 1000,
                  record_every_us: int = 1000, battery_v: float | None = None,
@@ -224,7 +224,8 @@ class World:
                  ground_pitch_rad: float | None = None) -> None:
         self.robot = robot
         self.plant_robot = pr = plant_robot or robot
-        self.lib = lib = C.CDLL(str(lib_path))
+        # a library loaded already (hil/batch.py: a private copy reset to its load state)
+        self.lib = lib = lib_path if isinstance(lib_path, C.CDLL) else C.CDLL(str(lib_path))
         from balbot.hil.plant import RUNTIME
         # the plant robot's run-time parameters go in the order the library was generated for
         try:

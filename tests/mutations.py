@@ -393,6 +393,12 @@ MUTATIONS: list[Mutation] = [
              "issue 23: state_next built positionally let two swapped entries through (only "
              "its length was checked); the attitude block's a_fwd and pitch_rate_dot would read "
              "each other's previous value"),
+    Mutation("reused-copy-not-reset", "hil/batch.py",
+             "            C.memmove(addr, data, len(data))",
+             "            pass",
+             ("tests/sweep/test_batch.py::test_a_reset_copy_has_the_writable_bytes_of_a_fresh_load",),
+             "issue 19: a run reuses a loaded library copy; without writing its load-time data "
+             "back, statics that balbot_init / emu_init do not clear would leak between runs"),
 ]
 
 

@@ -73,3 +73,51 @@ def test_the_series_is_returned_when_asked() -> None:
     s = r["series"]
     assert len(s["t"]) == len(s["pitch"]) >= 300     # 2 s of 5 ms records
     assert s["t"][-1] == pytest.approx(2.1, abs=0.02)   # lead 0.1 s + 2 s
+
+
+def test_a_reused_library_copy_runs_as_a_fresh_load_does(monkeypatch) -> None:
+    import balbot.hil.batch as batch
+
+    # a run that leaves the firmware changed: a live parameter set, the LQR controller, a
+    # servo gone (MOTOR_MISSING latched), the robot down
+    dirty = Job(Scenario("l", "line", duration=3.0, faults=("servo-missing:id=1,at=1",)),
+                params={"max_speed": 0.1}, controller="lqr", seed=1)
+    job = Job(Scenario("c", "circle", duration=3.0), seed=2)
+    monkeypatch.setattr(batch, "REUSE", False)      # the reference: a fresh copy per run
+    fresh = run_one(job)
+    monkeypatch.setattr(batch, "REUSE", True)
+    monkeypatch.setattr(batch, "_FREE", {})
+    assert run_one(dirty)["fell"]
+    (copies,) = batch._FREE.values()
+    first = copies[0]
+    again = run_one(job)                            # on the copy the dirty run left behind
+    assert batch._FREE[next(iter(batch._FREE))] == [first]
+    assert again.keys() == fresh.keys()
+    assert all(again[k] == fresh[k] or (again[k] != again[k] and fresh[k] != fresh[k])
+               for k in fresh)
+
+
+def test_a_reset_copy_has_the_writable_bytes_of_a_fresh_load() -> None:
+    import ctypes as C
+
+    import balbot.hil.batch as batch
+    from balbot.hil.library_cache import nominal_robot, plant_library
+
+    lib = plant_library(nominal_robot(), nominal_robot())
+    used = batch._Copy(lib)
+    used.lib.emu_run_until.argtypes = [C.c_uint64]
+    w = batch.World(used.lib, nominal_robot(), seed=3)
+    w.boot()
+    w.run_until(300_000)                    # the world and the firmware have run
+    used.reset()
+    fresh = batch._Copy(lib)                # dlopen's own: another copy, another address
+    delta = batch._load_address(fresh.lib) - batch._load_address(used.lib)
+    assert len(used.regions) == len(fresh.regions) >= 1
+    for (a, _), (b, data) in zip(used.regions, fresh.regions, strict=True):
+        assert b - a == delta
+        n = len(data)
+        x = (C.c_uint64 * (n // 8)).from_address(a)
+        y = (C.c_uint64 * (n // 8)).from_address(b)
+        # equal, but for pointers into the library itself (relocated by the load address)
+        assert all(p == q or q - p == delta for p, q in zip(x, y, strict=True))
+        assert C.string_at(a + n // 8 * 8, n % 8) == C.string_at(b + n // 8 * 8, n % 8)
