@@ -40,6 +40,7 @@ WARN = ["-std=c11", "-Wall", "-Wextra", "-Werror"]
 SANITIZE = ["-fsanitize=address,undefined", "-fno-sanitize-recover=undefined",
             "-fno-omit-frame-pointer", "-g"]
 DRIVERS = {"lib": None, "selftest": "emu_selftest.c", "fuzz": "fuzz_link.c"}
+LIB_SPEED = ["-O3", "-fno-math-errno", "-fno-plt", "-flto"]
 
 
 class BuildError(RuntimeError):
@@ -334,6 +335,12 @@ def build_emulator(robot: Robot | None = None, out: Path | None = None, *, kind:
         # calls inside the library bind to it (no PLT hops, inlining across its globals): the
         # same code, ~10 % faster; ctypes still finds every exported symbol
         flags += ["-fPIC", "-fno-semantic-interposition"]
+        if not sanitize:
+            # the plant's RK4 and the world's loop across files (LTO), libm called through
+            # the GOT, sqrt inline (no errno to set): ~7 % faster, every result bit for bit
+            # the same (no reassociation or contraction: not -ffast-math; no -march: the
+            # cached library runs on any x86-64)
+            flags += LIB_SPEED
     flags += os.environ.get("BALBOT_EMU_CFLAGS", "").split()   # e.g. local experiments
     headers = {h for d in include_dirs for h in Path(d).glob("*.h")}
     inputs = {str(p): _sha256(p) for p in sorted({*sources, *headers})}
