@@ -26,6 +26,15 @@ Keys:
   seconds per robot's calibration (library built, RATE_ROBOTS robots again);
   ``envelope_p95_calib_error_*_m``: P95 of |calibrated - true| over the robots;
   ``envelope_calib_failed``: robots whose calibration did not finish (nominal geometry).
+- Where one warm 30 s run's CPU goes (perf, issue 19; the sweep's track scenarios, -O3 LTO
+  library): the plant's RK4 step ~52 % (its libm tanh / sin / cos included), the IMU's raw
+  words + cIMU + noise ~10 %, sensors / supply / truth ~5 %, the firmware (control step,
+  link, codec, poll) ~5 %, the world's loop and USB transport ~5 %, the Python host loop,
+  telemetry decoding and the row (numpy included) ~15 %, kernel ~1 %. Once per process,
+  not per run: the runner's start, the library copy + dlopen (hil/batch.py resets a loaded
+  copy instead: was ~2 % CPU, ~4 % wall per run), each scenario's first track plan (CasADi).
+  No Parquet here (no --out); the runner's pipe + pickles < 1 %. The C world is ~85 % of a
+  run, so speed comes from the plant's arithmetic, not the host side.
 - Cost: a few minutes on two cores (one library build of ~5 s when the sources changed,
   ~0.7-1.3 core-s per robot for the calibrations). The machine is shared: compare runs at
   similar load (os.getloadavg()).
