@@ -420,6 +420,12 @@ MUTATIONS: list[Mutation] = [
              ("tests/test_layers.py::test_the_checkout_keeps_its_layers",),
              "issue 23: batch.py and the calibration imported each other; a cycle inside hil "
              "must be found too"),
+    Mutation("reused-copy-not-reset", "hil/batch.py",
+             "            C.memmove(addr, data, len(data))",
+             "            pass",
+             ("tests/sweep/test_batch.py::test_a_reset_copy_has_the_writable_bytes_of_a_fresh_load",),
+             "issue 19: a run reuses a loaded library copy; without writing its load-time data "
+             "back, statics that balbot_init / emu_init do not clear would leak between runs"),
 ]
 
 
