@@ -19,12 +19,14 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.linalg
+from balbot.codegen.fbfn import WEIGHTS as FBFN_WEIGHTS
+from balbot.codegen.fbfn import build_fbfn
 from balbot.codegen.model import ReducedModel, reduced_model
 from balbot.codegen.robot import Robot
 from balbot.codegen.units import LegGeometry, Units
 
 __all__ = ["build_blocks", "lqr_gains", "default_params", "STATE", "TELEMETRY", "SENSORS", "CMD",
-           "REF", "GOAL", "GAIN_SECTIONS"]
+           "REF", "GOAL", "GAIN_SECTIONS", "CONTROLLER_IDS"]
 
 # Layout of control_step's vectors (names in order; the firmware gets them as #defines).
 SENSORS = ["roll_deg", "pitch_deg", "gyro_x_raw", "gyro_y_raw", "gyro_z_raw",
@@ -32,12 +34,12 @@ SENSORS = ["roll_deg", "pitch_deg", "gyro_x_raw", "gyro_y_raw", "gyro_z_raw",
            "knee_ticks_l", "knee_ticks_r", "battery_v", "acc_x_raw", "acc_y_raw", "acc_z_raw"]
 STATE = ["x", "y", "theta", "z", "w_prev_l", "w_prev_r", "dl", "pitch_prev",
          "v_ref_prev", "w_ref_prev", "att_drift", "att_settle", "pitch_hat", "v_prev",
-         "pitch_rate_prev", "roll_hat"]
+         "pitch_rate_prev", "roll_hat", *FBFN_WEIGHTS]
 REF = ["x_r", "y_r", "theta_r", "v_r", "w_r", "dt"]
 CMD = ["track", "v_sp", "w_sp", "knee_height", "reset"]
 TELEMETRY = ["pitch", "pitch_rate", "roll", "roll_rate", "v", "yaw_rate", "x", "y", "theta",
              "x_ref", "y_ref", "theta_ref", "v_ref", "w_ref", "e1", "e2", "e3",
-             "c_theta", "c_y", "knee_l", "knee_r", "s1", "s_eta", "lyap"]
+             "c_theta", "c_y", "knee_l", "knee_r", "s1", "s_eta", "lyap", "fbfn_w"]
 GOAL = ["wheel_goal_l", "wheel_goal_r", "knee_goal_l", "knee_goal_r"]
 # [gains.*] section -> the block whose `gains` input takes that slice of the parameter table.
 GAIN_SECTIONS = {
@@ -47,7 +49,10 @@ GAIN_SECTIONS = {
     "gains.motion": "motion_command",
     "gains.knee": "knee_level",
     "gains.attitude": "attitude",
+    "gains.fbfn": "fbfn",
 }
+#: param `controller`: 0 SMC, 1 LQR, 2 SMC + FBFN
+CONTROLLER_IDS = {"smc": 0, "lqr": 1, "fbfn": 2}
 
 
 def sat(x: ca.SX) -> ca.SX:
@@ -395,9 +400,14 @@ def _lqr(d: _Design) -> ca.Function:
                        ["x", "ref", "w", "z", "z_max"], ["c", "z_next"])
 
 
+def _fbfn(d: _Design) -> ca.Function:
+    """fbfn: FBFN adaptive compensation of both sliding subsystems (codegen/fbfn.py)."""
+    return build_fbfn(d.robot, d.m, d.T, d.u.vel_limit)
+
+
 # The blocks in the order build_blocks has always returned them (firmware and C follow it).
 _BLOCKS = (_measure, _attitude, _odometry, _reference, _motion_command, _speed_limits,
-           _balance_smc, _yaw_smc, _torque_to_speed, _knee_level, _lqr)
+           _balance_smc, _yaw_smc, _torque_to_speed, _knee_level, _lqr, _fbfn)
 
 
 def build_blocks(robot: Robot, *, quantize: bool = True) -> dict[str, ca.Function]:
@@ -487,13 +497,23 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     c_th, z_smc, s1 = f["balance_smc"](xb, ca.vertcat(v_ref, v_ref_dot), z, G("balance"))
     c_y, s_eta = f["yaw_smc"](wy, ca.vertcat(w_ref, w_ref_dot), G("yaw"))
     c_lqr, z_lqr = f["lqr"](xb, ca.vertcat(v_ref, w_ref), wy, z, param("z_max"))
-    use_lqr = param("controller") > 0.5
-    c = ca.vertcat(ca.if_else(use_lqr, c_lqr[0], c_th), ca.if_else(use_lqr, c_lqr[1], c_y))
-    z_next = ca.if_else(use_lqr, z_lqr, z_smc)
-
+    use_lqr = ca.fabs(param("controller") - 1) < 0.5
+    use_fbfn = param("controller") > 1.5
     # After a reset (start, re-arm) the velocity integrator of eq. 14-15 starts from the
     # wheels' measured speed, so the first command is continuous.
     w_prev = ca.if_else(reset > 0.5, wrel, ca.vertcat(X["w_prev_l"], X["w_prev_r"]))
+    # SMC + FBFN: the weights restart from 0 on every reset and adapt only while it balances
+    # (the last wheel commands tell whether the wheels were saturated)
+    w_fb = ca.if_else(reset > 0.5, 0, ca.vertcat(*(X[n] for n in FBFN_WEIGHTS)))
+    dc, w_fb_next, w_fb_norm = f["fbfn"](
+        ca.vertcat(pitch, v, wy), ca.vertcat(s1, s_eta), w_fb,
+        ca.logic_and(use_fbfn, reset < 0.5), w_prev, G("fbfn"),
+        ca.vertcat(param("r1"), param("r2"), param("k_s1"), param("phi_s1"), param("k_eta1"),
+                   param("phi_eta")))
+    c_smc = ca.vertcat(c_th, c_y) + ca.if_else(use_fbfn, dc, ca.DM.zeros(2))
+    c = ca.vertcat(ca.if_else(use_lqr, c_lqr[0], c_smc[0]), ca.if_else(use_lqr, c_lqr[1], c_smc[1]))
+    z_next = ca.if_else(use_lqr, z_lqr, z_smc)
+
     w_cmd, goal = f["torque_to_speed"](c, w_prev, pitch)
     dl_next, _, kgoal = f["knee_level"](att, X["dl"], Cm["knee_height"], G("knee"))
 
@@ -512,12 +532,14 @@ def _control_step(robot: Robot, f: dict[str, ca.Function]) -> ca.Function:
     nxt = {"x": pose_n[0], "y": pose_n[1], "theta": pose_n[2], "z": z_next,
            "w_prev_l": w_cmd[0], "w_prev_r": w_cmd[1], "dl": dl_next, "pitch_prev": pitch,
            "v_ref_prev": v_ref, "w_ref_prev": w_ref, "att_drift": drift, "att_settle": settle,
-           "pitch_hat": hat[0], "v_prev": v, "pitch_rate_prev": prate, "roll_hat": hat[1]}
+           "pitch_hat": hat[0], "v_prev": v, "pitch_rate_prev": prate, "roll_hat": hat[1],
+           **{n: w_fb_next[i] for i, n in enumerate(FBFN_WEIGHTS)}}
     tel = {"pitch": pitch, "pitch_rate": prate, "roll": att[2], "roll_rate": att[3], "v": v,
            "yaw_rate": wy, "x": pose_n[0], "y": pose_n[1], "theta": pose_n[2],
            "x_ref": qr[0], "y_ref": qr[1], "theta_ref": qr[2], "v_ref": v_ref, "w_ref": w_ref,
            "e1": e[0], "e2": e[1], "e3": e[2], "c_theta": c[0], "c_y": c[1],
-           "knee_l": knee[0], "knee_r": knee[1], "s1": s1, "s_eta": s_eta, "lyap": lyap}
+           "knee_l": knee[0], "knee_r": knee[1], "s1": s1, "s_eta": s_eta, "lyap": lyap,
+           "fbfn_w": w_fb_norm}
     out = {"wheel_goal_l": goal[0], "wheel_goal_r": goal[1],
            "knee_goal_l": kgoal[0], "knee_goal_r": kgoal[1]}
     return ca.Function(

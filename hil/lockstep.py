@@ -248,7 +248,7 @@ def drive_scenario(world: World, nominal: Robot, job: Job) -> dict[str, Any]:
     host = LockstepHost(world)
     recs: list[np.ndarray] = []
     view = np.ctypeslib.as_array(world._rec_buf)
-    ctrl = 1 if job.controller == "lqr" else 0
+    ctrl = int(P.Controller[job.controller.upper()])  # smc, lqr, fbfn
     # the firmware runs once cIMU::begin() has calibrated (boot_us); parameters then, and
     # arming once the attitude estimate has settled (att_settle_s)
     boot = boot_us(nominal)

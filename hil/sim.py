@@ -42,7 +42,7 @@ __all__ = ["SimConfig", "SimResult", "simulate"]
 class SimConfig:
     trajectory: str = "circle"
     duration: float = 30.0
-    controller: str = "smc"  # or "lqr"
+    controller: str = "smc"  # or "lqr", "fbfn" (codegen.controllers.CONTROLLER_IDS)
     plant_overrides: dict[str, float] = field(default_factory=dict)
     step_under_wheel: str | None = None  # "left" | "right"
     knee_control: bool = True
@@ -81,8 +81,9 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     nominal = nominal or load()
     validate_overrides(nominal, cfg.plant_overrides)
     plant_robot = nominal.with_overrides(cfg.plant_overrides)
-    if cfg.controller not in ("smc", "lqr"):
-        raise ValueError(f"controller must be smc or lqr, got {cfg.controller!r}")
+    if cfg.controller not in ctl.CONTROLLER_IDS:
+        raise ValueError(f"controller must be one of {', '.join(ctl.CONTROLLER_IDS)}, got "
+                         f"{cfg.controller!r}")
     blocks = ctl.build_blocks(nominal)
     step = blocks["control_step"]
     plant = build_plant(plant_robot)
@@ -91,7 +92,7 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     params = ctl.default_params(nominal)
     names = [p.name for p in nominal.tunables()]
     overrides = dict(cfg.param_overrides)
-    overrides["controller"] = 1.0 if cfg.controller == "lqr" else 0.0
+    overrides["controller"] = float(ctl.CONTROLLER_IDS[cfg.controller])
     if not cfg.knee_control:
         overrides.update(k_roll=0.0, k_roll_rate=0.0)
     for k, v in overrides.items():

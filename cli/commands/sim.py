@@ -26,7 +26,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "(default the paper's: 0.5 rad/s, 0.25 m/s)")
     p.add_argument("--step-at", type=float, default=None, metavar="S",
                    help="yaw-step / speed-step: when the setpoint steps (default 1 s)")
-    p.add_argument("--controller", choices=("smc", "lqr"), default="smc")
+    p.add_argument("--controller", choices=("smc", "lqr", "fbfn"), default="smc",
+                   help="fbfn: sliding-mode + FBFN adaptive compensation")
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                    help="change the simulated robot only (controllers stay nominal)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",

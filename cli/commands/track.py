@@ -28,7 +28,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "an emulator at --speed 10 runs them in a tenth of the wall time)")
     p.add_argument("--allow-infeasible", action="store_true",
                    help="send a trajectory file faster or tighter than the robot's limits")
-    p.add_argument("--controller", choices=("smc", "lqr"), default=None,
+    p.add_argument("--controller", choices=("smc", "lqr", "fbfn"), default=None,
                    help="switch the robot to this controller (default: keep the robot's)")
     p.add_argument("--rate", type=float, default=50.0,
                    help="reference points per second of robot time (default 50)")

@@ -3,7 +3,8 @@
  * balbot_control_step (generated from codegen/controllers.py, the same graph the offline
  * simulation runs) is the paper's Fig. 2 for one period T: measure -> odometry (eq. 16-22)
  * -> reference (eq. 36) + motion command (eq. 37-42) when tracking, else the setpoint ->
- * balance SMC (eq. 28-33) + yaw SMC (eq. 23-27) or the LQR baseline (param `controller`)
+ * balance SMC (eq. 28-33) + yaw SMC (eq. 23-27), the LQR baseline or SMC + FBFN
+ * (param `controller`)
  * -> torque-to-speed (eq. 10-15) -> knee levelling. This file only feeds it (sensors,
  * state, reference, command, live params), applies safety and writes the servos.
  * Single instance, no heap; the one clock is hal_time_us(). */
@@ -187,7 +188,7 @@ bool balbot_set_mode(balbot_mode_t mode) {
 }
 
 bool balbot_set_controller(balbot_controller_t c) {
-  if (c != BALBOT_CTRL_SMC && c != BALBOT_CTRL_LQR) return false;
+  if (c != BALBOT_CTRL_SMC && c != BALBOT_CTRL_LQR && c != BALBOT_CTRL_FBFN) return false;
   if ((uint8_t)c != g.st.controller) g.was_driving = false; /* restart integrators */
   g.param[BALBOT_P_CONTROLLER] = (float)c;
   g.st.controller = (uint8_t)c;
@@ -250,7 +251,8 @@ const char *balbot_param_refusal(uint16_t id, float value) {
   if (id >= BALBOT_PARAM_COUNT) return "no such id";
   const balbot_param_def_t *d = &balbot_param_defs[id];
   if (!(value >= d->min && value <= d->max)) return "outside [min, max]"; /* NaN too */
-  if (id == BALBOT_P_CONTROLLER && value != 0.0f && value != 1.0f) return "controller: 0 or 1";
+  if (id == BALBOT_P_CONTROLLER && value != 0.0f && value != 1.0f && value != 2.0f)
+    return "controller: 0, 1 or 2";
   /* eq. 31-33: c_theta's denominator r1*B4 + r2*B2 crosses zero at r2/r1 = -B4/B2 and the
    * sliding dynamics are unstable above it; BALBOT_R2_OVER_R1_MAX keeps a margin. */
   const float r1 = id == BALBOT_P_R1 ? value : g.param[BALBOT_P_R1];
@@ -264,7 +266,7 @@ bool balbot_param_set(uint16_t id, float value) {
   if (balbot_param_refusal(id, value) != NULL) return false;
   balbot_param_store_touch();
   if (id == BALBOT_P_CONTROLLER)
-    return balbot_set_controller(value == 0.0f ? BALBOT_CTRL_SMC : BALBOT_CTRL_LQR);
+    return balbot_set_controller((balbot_controller_t)(int)value);
   g.param[id] = value;
   return true;
 }

@@ -36,8 +36,8 @@ enum {
   BALBOT_FAULT_TRACK_STARVED = 0x0080u  /* track mode: no future reference point queued */
 };
 
-/* Controller selection: SMC of the paper, or the LQR baseline. */
-typedef enum { BALBOT_CTRL_SMC = 0, BALBOT_CTRL_LQR = 1 } balbot_controller_t;
+/* Controller selection: SMC of the paper, the LQR baseline, or SMC + FBFN compensation. */
+typedef enum { BALBOT_CTRL_SMC = 0, BALBOT_CTRL_LQR = 1, BALBOT_CTRL_FBFN = 2 } balbot_controller_t;
 
 /* balbot_status_t, the snapshot of the core for telemetry and tests: generated
  * (codegen/templates/firmware/balbot_status.h.j2) with one float member per control_step

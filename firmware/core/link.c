@@ -29,7 +29,8 @@ BALBOT_STATIC_ASSERT(BALBOT_MODE_ONBOARD == BALBOT_PROTO_MODE_ONBOARD &&
                    BALBOT_MODE_BALANCE == BALBOT_PROTO_MODE_BALANCE &&
                    BALBOT_MODE_IDLE == BALBOT_PROTO_MODE_IDLE,
                "modes");
-BALBOT_STATIC_ASSERT(BALBOT_CTRL_LQR == BALBOT_PROTO_CONTROLLER_LQR, "controllers");
+BALBOT_STATIC_ASSERT(BALBOT_CTRL_LQR == BALBOT_PROTO_CONTROLLER_LQR &&
+                     BALBOT_CTRL_FBFN == BALBOT_PROTO_CONTROLLER_FBFN, "controllers");
 BALBOT_STATIC_ASSERT(BALBOT_PARAM_COUNT <= 0xFFFF, "param ids are u16");
 /* send_telemetry fills these 13 telemetry fields itself (t_us, t_ms, mode, faults,
  * wheel_goal_l/r, loop_time_us, overruns, rx_dropped, crc_errors, tx_skipped, battery_mv,

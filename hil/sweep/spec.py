@@ -151,8 +151,9 @@ def parse_spec(data: dict[str, Any], path: Path = Path("<spec>"), *, strict: boo
     if robots < 1 or seed < 0 or duration <= 0 or limit <= 0 or retries < 0:
         raise SpecError(f"{path}: [sweep] needs robots >= 1, seed >= 0, duration > 0, "
                         f"time_limit_s > 0 and retries >= 0")
-    if controller not in ("smc", "lqr"):
-        raise SpecError(f"{path}: [sweep] controller: expected smc or lqr, got {controller!r}")
+    if controller not in ("smc", "lqr", "fbfn"):
+        raise SpecError(f"{path}: [sweep] controller: expected smc, lqr or fbfn, got "
+                        f"{controller!r}")
     calibrate = sw.get("calibrate", False)
     if not isinstance(calibrate, bool):
         raise SpecError(f"{path}: [sweep] calibrate: expected true or false, got {calibrate!r}")

@@ -54,18 +54,26 @@ RANGES: dict[tuple[str, str], list[tuple[float, float]]] = {
     ("*", "att"): [(-0.6, 0.6), (-3, 3), (-0.3, 0.3), (-2, 2)],
     ("*", "dl"): [(-0.06, 0.06)],
     ("*", "height"): [(-0.03, 0.03)],
+    ("fbfn", "x"): [(-0.3, 0.3), (-0.5, 0.5), (-3, 3)],
+    ("fbfn", "s"): [(-2, 2), (-3, 3)],
+    ("fbfn", "w"): [(-6, 6)] * 9 + [(-4, 4)] * 3,
+    ("fbfn", "enable"): [(0, 1)],
+    ("fbfn", "wheel"): [(-6, 6)] * 2,
+    ("fbfn", "smc"): [(0.5, 1.5), (0.75, 2.25), (0.25, 0.75), (0.25, 0.75), (0.25, 0.75),
+                      (0.25, 0.75)],  # r1, r2, k_s1, phi_s1, k_eta1, phi_eta around defaults
     ("control_step", "sensors"): [(-45, 45), (-45, 45), (-4000, 4000), (-4000, 4000),
                                   (-4000, 4000), (-250, 250), (-250, 250), (-200, 200),
                                   (-200, 200), (1500, 2800), (1500, 2800), (9.0, 13.0),
                                   (-8000, 8000), (-3000, 3000), (12000, 17000)],
     ("control_step", "state"): [(-10, 10), (-10, 10), (-PI, PI), (-0.5, 0.5), (-5, 5), (-5, 5),
                                 (-0.05, 0.05), (-0.6, 0.6), (-0.5, 0.5), (-2, 2), (-20, 20),
-                                (0, 0.3), (-0.6, 0.6), (-0.5, 0.5), (-3, 3), (-0.3, 0.3)],
+                                (0, 0.3), (-0.6, 0.6), (-0.5, 0.5), (-3, 3), (-0.3, 0.3),
+                                *[(-6, 6)] * 9, *[(-4, 4)] * 3],  # the FBFN weights
     ("control_step", "ref"): [(-10, 10), (-10, 10), (-PI, PI), (-0.5, 0.5), (-2, 2), (0, 0.5)],
     ("control_step", "cmd"): [(0, 1), (-0.6, 0.6), (-3, 3), (-0.03, 0.03), (0, 1)],
 }
 # entries that are 0/1 flags
-BINARY = {("control_step", "cmd"): (0, 4), ("attitude", "reset"): (0,)}
+BINARY = {("control_step", "cmd"): (0, 4), ("attitude", "reset"): (0,), ("fbfn", "enable"): (0,)}
 # Outputs that are rounded to integers (Dynamixel goals): float may round a .5 the other way.
 ROUNDED_OUTPUTS = {("torque_to_speed", "goal"), ("knee_level", "goal"), ("control_step", "goal")}
 
@@ -103,8 +111,8 @@ def sample_inputs(f: ca.Function, robot: Robot, n: int, rng: np.random.Generator
         if gnames is not None:
             cols = []
             for gname, (v, lo, hi) in zip(gnames, _gain_bounds(robot, gnames), strict=True):
-                if gname == "controller":
-                    cols.append(rng.integers(0, 2, n).astype(float))
+                if gname == "controller":  # a choice: one of its integers
+                    cols.append(rng.integers(0, int(hi) + 1, n).astype(float))
                     continue
                 a, b = (v * 0.5, v * 1.5) if v != 0 else (lo, min(hi, lo + 1.0))
                 a, b = max(min(a, b), lo), min(max(a, b), hi)

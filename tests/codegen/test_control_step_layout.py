@@ -16,6 +16,7 @@ import pytest
 from balbot.codegen import controllers
 from balbot.codegen import robot as robot_description
 from balbot.codegen.controllers import CMD, GOAL, REF, SENSORS, STATE, TELEMETRY
+from balbot.codegen.fbfn import WEIGHTS as FBFN_WEIGHTS
 
 T = 1 / 200  # control_rate_hz
 VEL_UNIT = 0.229 * 2 * math.pi / 60  # XM430 e-manual: 0.229 rev/min per LSB
@@ -53,6 +54,9 @@ def hand_case() -> tuple[dict, dict, dict, dict]:
           "dl": 0.01, "pitch_prev": pitch_prev, "v_ref_prev": 0.05, "w_ref_prev": -0.1,
           "att_drift": 0.5, "att_settle": 0.1, "pitch_hat": 0.04, "v_prev": v,
           "pitch_rate_prev": prate, "roll_hat": -0.02}
+    # FBFN weights, all different; controller 0 (SMC) does not adapt them: held
+    fb = {n: (-1) ** i * (0.0123 + 0.0371 * i) for i, n in enumerate(FBFN_WEIGHTS)}
+    st |= fb
     # setpoints inside the rate limits (and far inside the speed limits): reached at once
     cmd = {"track": 0.0, "v_sp": st["v_ref_prev"] + 0.3 * MAX_ACCEL * T,
            "w_sp": st["w_ref_prev"] + 0.2 * MAX_YAW_ACCEL * T, "knee_height": 0.0, "reset": 0.0}
@@ -69,7 +73,7 @@ def hand_case() -> tuple[dict, dict, dict, dict]:
            "att_drift": drift, "att_settle": min(st["att_settle"] + T, SETTLE_S),
            "pitch_hat": st["pitch_hat"] + T * prate,
            "roll_hat": st["roll_hat"] + T * (roll_gyro + yaw_rate * math.sin(st["pitch_hat"])),
-           "v_prev": v, "pitch_rate_prev": prate}
+           "v_prev": v, "pitch_rate_prev": prate, **fb}
     step = REFS["v_r"] * REFS["dt"]  # w_r = 0: a straight step
     tel = {"pitch": pitch, "pitch_rate": prate, "roll": roll, "roll_rate": roll_gyro, "v": v,
            "yaw_rate": yaw_rate, "x": nxt["x"], "y": nxt["y"], "theta": nxt["theta"],
@@ -83,7 +87,8 @@ def hand_case() -> tuple[dict, dict, dict, dict]:
     e1, e2 = math.cos(th) * dx + math.sin(th) * dy, -math.sin(th) * dx + math.cos(th) * dy
     e3 = math.remainder(tel["theta_ref"] - th, 2 * math.pi)
     e3b = e3 + ALPHA * math.tanh(REFS["v_r"] / ALPHA_V_EPS) * e2
-    tel |= {"e1": e1, "e2": e2, "e3": e3, "lyap": 0.5 * (e1**2 + e2**2 + e3b**2),
+    tel |= {"fbfn_w": max(abs(w) for w in fb.values()),
+            "e1": e1, "e2": e2, "e3": e3, "lyap": 0.5 * (e1**2 + e2**2 + e3b**2),
             # the sliding surfaces, eq. 23 and 29-31 (z: the state's, no reset)
             "s_eta": yaw_rate - cmd["w_sp"],
             "s1": R1 * (prate + K_ALPHA * pitch) + R2 * (v - cmd["v_sp"] + K_I * st["z"])}
