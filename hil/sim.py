@@ -30,6 +30,7 @@ from balbot.hil.plant import (
     build_plant,
     imu,
     initial_state,
+    payload_overrides,
     plant_inputs,
     validate_overrides,
 )
@@ -53,6 +54,10 @@ class SimConfig:
     # (the firmware's mode teleop: cmd track 0)
     step: float | None = None
     step_at: float = 1.0
+    # scenario changes during the run (`balbot sim --fault`): "payload:mass=KG,height=M,at=S"
+    # (a point mass fixed to the body, hil.plant.payload_overrides), "knees:height=M,at=S"
+    # (the commanded knee height from then on: moves the CoM)
+    faults: tuple[str, ...] = ()
 
 
 #: step trajectories -> the setpoint they step (v_sp or w_sp) and the truth column judged
@@ -76,6 +81,35 @@ class SimResult:
         return self.telemetry[:, ctl.TELEMETRY.index(name)]
 
 
+#: the --fault kinds `balbot sim` takes -> their keys with defaults
+SIM_FAULTS: dict[str, dict[str, float]] = {
+    "payload": {"mass": 1.5, "height": 0.15, "at": 0.0},
+    "knees": {"height": 0.0, "at": 0.0},
+}
+
+
+def parse_sim_fault(spec: str) -> tuple[str, dict[str, float]]:
+    """``kind:key=value,...`` of SIM_FAULTS (ValueError naming the problem)."""
+    kind, _, rest = spec.strip().partition(":")
+    if kind not in SIM_FAULTS:
+        raise ValueError(f"--fault {spec!r}: `balbot sim` takes {', '.join(SIM_FAULTS)}")
+    vals = dict(SIM_FAULTS[kind])
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or key not in vals:
+            raise ValueError(f"--fault {kind}: expected one of {sorted(vals)} as key=value, "
+                             f"got {item!r}")
+        try:
+            vals[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--fault {kind}: {key}={value!r} is not a number") from None
+        if not np.isfinite(vals[key]):
+            raise ValueError(f"--fault {kind}: {key}={value} is not a finite number")
+    if vals["at"] < 0 or (kind == "payload" and vals["mass"] < 0):
+        raise ValueError(f"--fault {spec!r}: at and mass must be >= 0")
+    return kind, vals
+
+
 def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
              nominal: Robot | None = None) -> SimResult:
     nominal = nominal or load()
@@ -86,8 +120,7 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
                          f"{cfg.controller!r}")
     blocks = ctl.build_blocks(nominal)
     step = blocks["control_step"]
-    plant = build_plant(plant_robot)
-    pstep, sensors, truth_f = plant["plant_step"], plant["sensors"], plant["truth"]
+    events = sorted((parse_sim_fault(s) for s in cfg.faults), key=lambda e: e[1]["at"])
 
     params = ctl.default_params(nominal)
     names = [p.name for p in nominal.tunables()]
@@ -112,37 +145,46 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     # A goal computed at period k reaches the plant latency_steps plant steps later: whole
     # periods of delay go through a FIFO, the remainder splits one period in two.
     delay_periods, latency = divmod(latency_steps, sub)
-    # One control period of plant steps in one call: the older goal until the latency
-    # has passed, then the newer one.
-    xs, u_old, u_new, ds = (ca.MX.sym(n, k) for n, k in
-                            (("x", NX), ("u_old", 4), ("u_new", 4), ("d", ND)))
-    # The IMU library samples on its own clock in between: after plant step i when flag[i],
-    # over dt[i] since its previous sample (the caller keeps the schedule), noise per sample.
-    imu_raw, cimu_step = plant["imu_raw"], plant["cimu_step"]
-    cs, imu_prev = ca.MX.sym("cimu", imu.NCIMU), ca.MX.sym("imu_prev", 5)
-    acc_prev = ca.MX.sym("acc_prev", 3)
-    flags, dts = ca.MX.sym("flags", sub), ca.MX.sym("dts", sub)
-    noise = ca.MX.sym("noise", imu.NRAW_NOISE, sub)
-    xp, cp, io, ao = xs, cs, imu_prev, acc_prev
-    for i in range(sub):
-        ui = u_old if i < latency else u_new
-        xp = pstep(xp, ui, ds)
-        a, g = imu_raw(xp, u_old if i + 1 < latency else u_new, ds, noise[:, i])
-        c_n, rpy, gd, words = cimu_step(cp, a, g, dts[i])
-        cp = ca.if_else(flags[i], c_n, cp)
-        io = ca.if_else(flags[i], ca.vertcat(rpy[0:2], gd), io)
-        ao = ca.if_else(flags[i], words[0:3], ao)   # accData: after the chip's DLPF
-    period = ca.Function("period", [xs, cs, imu_prev, acc_prev, u_old, u_new, ds, flags, dts,
-                                    noise], [xp, cp, io, ao]).expand()
-    supply = plant["supply"]
+
+    def plant_fns(pr: Robot):
+        """The plant's functions and one control period of plant steps in one call: the
+        older goal until the latency has passed, then the newer one. The IMU library
+        samples on its own clock in between: after plant step i when flag[i], over dt[i]
+        since its previous sample (the caller keeps the schedule), noise per sample."""
+        plant = build_plant(pr)
+        xs, u_old, u_new, ds = (ca.MX.sym(n, k) for n, k in
+                                (("x", NX), ("u_old", 4), ("u_new", 4), ("d", ND)))
+        imu_raw, cimu_step = plant["imu_raw"], plant["cimu_step"]
+        cs, imu_prev = ca.MX.sym("cimu", imu.NCIMU), ca.MX.sym("imu_prev", 5)
+        acc_prev = ca.MX.sym("acc_prev", 3)
+        flags, dts = ca.MX.sym("flags", sub), ca.MX.sym("dts", sub)
+        noise = ca.MX.sym("noise", imu.NRAW_NOISE, sub)
+        xp, cp, io, ao = xs, cs, imu_prev, acc_prev
+        for i in range(sub):
+            ui = u_old if i < latency else u_new
+            xp = plant["plant_step"](xp, ui, ds)
+            a, g = imu_raw(xp, u_old if i + 1 < latency else u_new, ds, noise[:, i])
+            c_n, rpy, gd, words = cimu_step(cp, a, g, dts[i])
+            cp = ca.if_else(flags[i], c_n, cp)
+            io = ca.if_else(flags[i], ca.vertcat(rpy[0:2], gd), io)
+            ao = ca.if_else(flags[i], words[0:3], ao)   # accData: after the chip's DLPF
+        period = ca.Function("period", [xs, cs, imu_prev, acc_prev, u_old, u_new, ds, flags,
+                                        dts, noise], [xp, cp, io, ao]).expand()
+        return (plant["sensors"], plant["truth"], imu_raw, cimu_step, period, plant["supply"])
+
+    sensors, truth_f, imu_raw, cimu_step, period, supply = plant_fns(plant_robot)
+    knee_height = 0.0
     dt_us = int(round(dtp * 1e6))
     imu_us = int(round(1e6 / imu.update_hz(nominal)))
     n_ctrl = int(round(cfg.duration / T))
 
     d = plant_inputs(plant_robot, step_left=cfg.step_under_wheel == "left",
                      step_right=cfg.step_under_wheel == "right")
+    # init_pitch_deg against the true vertical: on a ramp the body (pitch against the ground's
+    # normal) leans by the slope more
+    slope = np.radians(plant_robot["ground_slope_deg"])
     x = initial_state(plant_robot, y=-plant_robot["init_lateral_offset"],
-                      pitch=np.radians(plant_robot["init_pitch_deg"]))
+                      pitch=np.radians(plant_robot["init_pitch_deg"]) + slope)
     rng = np.random.default_rng(cfg.seed)
     # the gyro bias walk: its own stream (the white noise does not depend on it), a standard
     # Wiener process per axis from the start (cIMU starts calibrated): W += sqrt(dt) N(0, 1)
@@ -156,7 +198,7 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     u_applied = u_rest
     ticks_prev: np.ndarray | None = None
     # cIMU long after begin() on the still robot (calibrated, converged): the run starts there
-    cimu = np.array(imu.cimu_settled_state(plant_robot, pitch=x[3]))
+    cimu = np.array(imu.cimu_settled_state(plant_robot, pitch=x[3] - slope))
     t_imu_us = last_imu_us = 0
 
     def imu_sample(xx, uu, t_us):
@@ -181,18 +223,26 @@ def simulate(cfg: SimConfig, progress: Callable[[float], None] | None = None,
     wall0 = time.perf_counter()
     for k in range(n_ctrl):
         t = k * T
+        while events and events[0][1]["at"] <= t + 1e-9:
+            kind, vals = events.pop(0)
+            if kind == "payload":  # the plant changes from this period on; its state stays
+                plant_robot = plant_robot.with_overrides(
+                    payload_overrides(plant_robot, vals["mass"], vals["height"]))
+                sensors, truth_f, imu_raw, cimu_step, period, supply = plant_fns(plant_robot)
+            else:
+                knee_height = vals["height"]
         _imu_lag, wvel, wticks, kticks = (np.array(a).ravel() for a in
                                           sensors(x, u_applied, d, np.zeros(5)))
         dticks = np.zeros(2) if ticks_prev is None else wticks - ticks_prev
         ticks_prev = wticks
         if traj is not None:
             xr, yr, thr, vr, wr = traj.at(t)
-            cmd = [1.0, 0.0, 0.0, 0.0, 1.0 if k == 0 else 0.0]
+            cmd = [1.0, 0.0, 0.0, knee_height, 1.0 if k == 0 else 0.0]
         else:                   # teleop: the setpoint, no reference
             xr = yr = thr = vr = wr = np.nan
             sp = cfg.step if t >= cfg.step_at else 0.0
             sp_log[k] = (sp, 0.0) if stepped[0] == "v" else (0.0, sp)
-            cmd = [0.0, *sp_log[k], 0.0, 1.0 if k == 0 else 0.0]
+            cmd = [0.0, *sp_log[k], knee_height, 1.0 if k == 0 else 0.0]
         # the board's battery reading is the sagging supply (the core filters it); accData
         # is the accelerometer of the IMU library's last sample
         battery_v = float(supply(x, u_applied, d))

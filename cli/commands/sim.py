@@ -32,6 +32,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="change the simulated robot only (controllers stay nominal)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a live controller parameter (gain or limit)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="a change during the run: payload:mass=KG,height=M,at=S (a mass fixed "
+                        "M above the axle), knees:height=M,at=S (knee height command)")
     p.add_argument("--step-under-wheel", choices=("left", "right"))
     p.add_argument("--no-knee-control", action="store_true")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
@@ -47,7 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from balbot.codegen.robot import RobotDescriptionError, load, parse_overrides
-    from balbot.hil.sim import STEPS, SimConfig
+    from balbot.hil.sim import STEPS, SimConfig, parse_sim_fault
     from balbot.hil.trajectories import TrajectoryError
 
     stepped = args.trajectory in STEPS
@@ -70,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
         from balbot.hil.plant import validate_overrides
 
         validate_overrides(nominal, plant)  # names, finiteness, bounds: before the run
+        for spec in args.fault:
+            parse_sim_fault(spec)
         live = parse_overrides(args.param)
         tunable = {p.name: p for p in nominal.tunables()}
         for name, value in live.items():
@@ -79,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
             p = tunable[name]
             if (p.min is not None and value < p.min) or (p.max is not None and value > p.max):
                 raise BalbotError(f"--param {name}={value}: outside [{p.min}, {p.max}]")
-    except RobotDescriptionError as exc:
+    except (RobotDescriptionError, ValueError) as exc:
         raise BalbotError(str(exc)) from None
     try:
         if stepped:
@@ -99,7 +104,8 @@ def run(args: argparse.Namespace) -> int:
                     controller=args.controller, plant_overrides=plant,
                     step_under_wheel=args.step_under_wheel,
                     knee_control=not args.no_knee_control, seed=args.seed,
-                    param_overrides=live, step=step, step_at=step_at)
+                    param_overrides=live, step=step, step_at=step_at,
+                    faults=tuple(args.fault))
     try:
         res = _run_with_progress(cfg, nominal, args.duration)
     except TrajectoryError as exc:

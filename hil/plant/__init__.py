@@ -39,7 +39,8 @@ from .runtime import SymbolicRobot
 
 __all__ = ["build_plant", "initial_state", "validate_overrides", "plant_inputs", "STATE",
            "TRUTH", "NX", "ND", "PLANT_PARAMS", "SIM_ONLY", "COMPILE_TIME", "RUNTIME",
-           "plant_params", "compiled_robot", "check_runtime_plant", "CONTACT_OMEGA_STEP_MAX"]
+           "plant_params", "compiled_robot", "check_runtime_plant", "CONTACT_OMEGA_STEP_MAX",
+           "payload_overrides"]
 
 # The wheels may slip, so all six velocities are states; dx, dy, dyaw (world-frame axle
 # velocity, yaw rate) come after the older ones so those keep their indices; then each
@@ -58,7 +59,7 @@ ND = 6
 PLANT_PARAMS = frozenset({
     "body_mass", "com_height", "body_ixx", "body_iyy", "body_izz", "gravity",
     "wheel_mass", "wheel_radius", "wheel_radius_left", "wheel_radius_right", "half_track",
-    "wheel_iaxle", "wheel_idiam", "ground_mu", "ground_slip_stiffness",
+    "wheel_iaxle", "wheel_idiam", "ground_mu", "ground_slip_stiffness", "ground_slope_deg",
     "ground_relaxation_length", "ground_tyre_damping",
     "viscous_friction", "coulomb_friction", "coulomb_smoothing",
     "reflected_inertia", "velocity_p_gain", "velocity_i_gain", "pwm_limit",
@@ -167,6 +168,21 @@ def validate_overrides(nominal: Robot, overrides: Mapping[str, float], *,
             f" or a "
             + ("longer ground_relaxation_length" if omega >= rate_v
                else "smaller ground_tyre_damping"))
+
+
+def payload_overrides(robot: Robot, mass: float, height: float) -> dict[str, float]:
+    """The body with a point payload of ``mass`` kg fixed ``height`` m above the axle (on the
+    body's axis): mass, CoM height and the roll/pitch inertias about the new CoM (parallel
+    axes: the body's own about its old CoM plus both masses' offsets; yaw unchanged, the
+    point is on the axis). The same rule in the emulator's payload fault (emu_faults.c)."""
+    if not (mass >= 0 and math.isfinite(height)):
+        raise RobotDescriptionError(f"payload: mass {mass:g} must be >= 0, height finite")
+    m_b, L = robot["body_mass"], robot["com_height"]
+    m_n = m_b + mass
+    L_n = (m_b * L + mass * height) / m_n
+    extra = m_b * (L - L_n) ** 2 + mass * (height - L_n) ** 2
+    return {"body_mass": m_n, "com_height": L_n, "body_iyy": robot["body_iyy"] + extra,
+            "body_ixx": robot["body_ixx"] + extra}
 
 
 def plant_inputs(robot: Robot, *, step_left: bool = False, step_right: bool = False,
@@ -279,7 +295,14 @@ def build_plant(robot: Robot, *, quantize: bool = True,
     zb = ca.vertcat(*(X[n] for n in ground.BRISTLES))
     slip = model.slip(q, qd)
     f_contact = ground.contact_forces(robot, slip, loads, zb, roll_speeds(x))
-    qdd = model.qdd(q, qd, tau, d[2], L, f_contact)
+    # A ground tilted along world x by ground_slope_deg (rising toward +x): gravity's
+    # component along the ground, M_b g sin(slope), pulls the body's CoM down the slope; it
+    # enters as a push along the heading (cos yaw: all of it on a line along x). Left out:
+    # its lateral part on a heading off x, the wheels' share (2 x wheel_mass) and the normal
+    # load's cos(slope) (0.4 % at 5 deg).
+    slope_push = (-robot["body_mass"] * robot["gravity"]
+                  * ca.sin(robot["ground_slope_deg"] * (math.pi / 180.0)) * ca.cos(yaw))
+    qdd = model.qdd(q, qd, tau, d[2] + slope_push, L, f_contact)
     qdot = qd
     roll = roll_of(x)
     imu_dot = imu.filter_dot(robot, X["pitch"], roll, X["pitch_f"], X["roll_f"])

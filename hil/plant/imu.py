@@ -104,7 +104,11 @@ def raw_readings(robot: Robot, x, xdot, pose, mount_dz, noise, rnd):
     p = ca.vertcat(px, py, 0) + ca.mtimes(Rm, r)
     p_dot = ca.jtimes(p, x, xdot)
     acc = ca.jtimes(p_dot, x, xdot)
-    f_body = ca.mtimes(Rm.T, acc + ca.vertcat(0, 0, robot["gravity"]))
+    # gravity in the ground's axes: tilted by ground_slope_deg about y (the ramp rises toward
+    # +x), so on a ramp the sensors read the tilt against the true vertical
+    slope = robot["ground_slope_deg"] * (math.pi / 180.0)
+    f_body = ca.mtimes(Rm.T, acc + robot["gravity"] * ca.vertcat(ca.sin(slope), 0,
+                                                                  ca.cos(slope)))
     # angular velocity: skew(w) = R^T R_dot
     Rdot = ca.reshape(ca.jtimes(ca.vec(Rm), x, xdot), 3, 3)
     W = ca.mtimes(Rm.T, Rdot)
