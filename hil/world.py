@@ -104,6 +104,7 @@ FAULT_KINDS: dict[str, tuple[int, dict[str, float | str]]] = {
     "link-garble": (10, {"at": 0.0, "p": 0.01, "until": -1.0}),
     "host-silence": (11, {"at": 0.0, "until": -1.0}),
     "host-closed": (12, {"at": 0.0, "until": -1.0}),   # no host has the USB port open
+    "payload": (13, {"at": 0.0, "mass": 1.5, "height": 0.15}),  # hil.plant.payload_overrides
 }
 _IMU_AXES = {"roll": 0, "pitch": 1, "gyro_x": 2, "gyro_y": 3, "gyro_z": 4}
 
@@ -200,6 +201,10 @@ def _fault(kind: str, vals: dict[str, float | str], robot: Robot) -> Fault:
     elif kind in ("imu-fail", "host-silence", "host-closed"):
         a = 1.0
         undo = None if undo_t is None else (undo_t, 0.0, 0.0)
+    elif kind == "payload":
+        a, b = float(vals["mass"]), float(vals["height"])
+        if a < 0:
+            raise FaultError("payload: mass must be >= 0")
     elif kind in ("link-drop", "link-garble"):
         a = float(vals["p"])
         if not 0.0 <= a <= 1.0:

@@ -29,6 +29,9 @@ MISMATCH = [
 ]
 
 
+FBFN_REPORT = Path("build/controller_comparison_fbfn.md")
+
+
 def _one(job: tuple[str, str, str, dict]) -> tuple[str, str, str, dict]:
     ctrl, traj, label, plant = job
     m = simulate(SimConfig(trajectory=traj, duration=30.0, controller=ctrl,
@@ -75,6 +78,8 @@ def run() -> dict[str, float | int]:
         "the robot stays up with < 30 mm error. Mismatch scenarios run the circle.\n\n"
         + "\n".join(rows) + "\n\n"
         f"Survived mismatch: SMC {survived['smc']}/{len(MISMATCH)}, "
-        f"LQR {survived['lqr']}/{len(MISMATCH)}\n")
+        f"LQR {survived['lqr']}/{len(MISMATCH)}\n"
+        # bench_fbfn (run before this module): fixed SMC, SMC + FBFN and LQR side by side
+        + (("\n" + FBFN_REPORT.read_text()) if FBFN_REPORT.exists() else ""))
     print(report.read_text())
     return out

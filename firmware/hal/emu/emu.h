@@ -96,7 +96,8 @@ typedef enum {
   EMU_F_LINK_DROP = 9,   /* a: probability a host byte is lost */
   EMU_F_LINK_GARBLE = 10,/* a: probability a host byte gets one bit flipped */
   EMU_F_LINK_SILENCE = 11,/* a: 1 nothing from the host reaches the board, 0 restored */
-  EMU_F_HOST_CLOSED = 12 /* a: 1 no host has the USB port open (writes refused), 0 open */
+  EMU_F_HOST_CLOSED = 12, /* a: 1 no host has the USB port open (writes refused), 0 open */
+  EMU_F_PAYLOAD = 13      /* a: mass kg fixed to the body, b: its height above the axle m */
 } emu_fault_kind_t;
 int emu_fault(uint64_t t_us, int kind, double a, double b);
 

@@ -77,6 +77,21 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_HOST_CLOSED:
     w->host_closed = e->a != 0.0;
     break;
+  case EMU_F_PAYLOAD: {
+    /* a point mass on the body's axis, b above the axle: the run-time mass, CoM height and
+     * roll/pitch inertias about the new CoM (parallel axes), as hil.plant.payload_overrides */
+    const int km = plant_param_index("body_mass"), kl = plant_param_index("com_height");
+    const int kx = plant_param_index("body_ixx"), ky = plant_param_index("body_iyy");
+    if (km < 0 || kl < 0 || kx < 0 || ky < 0 || !(e->a >= 0.0)) break;
+    const double m = w->p[km], L = w->p[kl], mn = m + e->a;
+    const double Ln = (m * L + e->a * e->b) / mn;
+    const double extra = m * (L - Ln) * (L - Ln) + e->a * (e->b - Ln) * (e->b - Ln);
+    w->p[km] = mn;
+    w->p[kl] = Ln;
+    w->p[kx] += extra;
+    w->p[ky] += extra;
+    break;
+  }
   default:
     break;
   }
@@ -95,7 +110,7 @@ void emu_apply_due_events(void) {
 
 int emu_fault(uint64_t t_us, int kind, double a, double b) {
   emu_world_t *w = &emu_w;
-  if (kind < EMU_F_PUSH || kind > EMU_F_HOST_CLOSED) return -1;
+  if (kind < EMU_F_PUSH || kind > EMU_F_PAYLOAD) return -1;
   /* reuse a finished slot so a long session can inject any number of faults */
   int slot = -1;
   for (int i = 0; i < w->n_events; i++)
