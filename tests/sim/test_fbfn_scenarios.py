@@ -13,6 +13,7 @@ from balbot.common.truth_layout import TRUTH
 from balbot.hil.plant import payload_overrides
 from balbot.hil.sim import SimConfig, parse_sim_fault, simulate
 
+pytestmark = pytest.mark.slow
 PAYLOAD = "payload:mass=1.5,height=0.15,at=10"
 FELL_DEG = 30.0
 
