@@ -60,6 +60,7 @@ PLANT_PARAMS = frozenset({
     "body_mass", "com_height", "body_ixx", "body_iyy", "body_izz", "gravity",
     "wheel_mass", "wheel_radius", "wheel_radius_left", "wheel_radius_right", "half_track",
     "wheel_iaxle", "wheel_idiam", "ground_mu", "ground_slip_stiffness", "ground_slope_deg",
+    "ground_patch_mu", "ground_patch_x", "ground_patch_length",
     "ground_relaxation_length", "ground_tyre_damping",
     "viscous_friction", "coulomb_friction", "coulomb_smoothing",
     "reflected_inertia", "velocity_p_gain", "velocity_i_gain", "pwm_limit",
@@ -294,7 +295,9 @@ def build_plant(robot: Robot, *, quantize: bool = True,
                                 (R_l + R_r) / 2)
     zb = ca.vertcat(*(X[n] for n in ground.BRISTLES))
     slip = model.slip(q, qd)
-    f_contact = ground.contact_forces(robot, slip, loads, zb, roll_speeds(x))
+    # a patch of floor with other friction (ground_patch_*): each wheel's own contact point
+    mu_w = tuple(ground.patch_mu(robot, X["x"] - side * b * ca.sin(yaw)) for side in (1, -1))
+    f_contact = ground.contact_forces(robot, slip, loads, zb, roll_speeds(x), mu_w)
     # A ground tilted along world x by ground_slope_deg (rising toward +x): gravity's
     # component along the ground, M_b g sin(slope), pulls the body's CoM down the slope; it
     # enters as a push along the heading (cos yaw: all of it on a line along x). Left out:
@@ -308,7 +311,8 @@ def build_plant(robot: Robot, *, quantize: bool = True,
     imu_dot = imu.filter_dot(robot, X["pitch"], roll, X["pitch_f"], X["roll_f"])
     xdot = ca.vertcat(qdot, qdd[4], qdd[5], qdd[3], integ_dot, w_est_dot, imu_dot, knee_dot,
                       qdd[0:3], gap_dot, wm_dot,
-                      ground.bristle_rates(robot, slip, zb, roll_speeds(x)), i_pack / 3600.0,
+                      ground.bristle_rates(robot, slip, zb, roll_speeds(x), mu_w),
+                      i_pack / 3600.0,
                       knee_ddot)
     ode = ca.Function("ode", [x, u, d, *psym], [xdot])
 

@@ -119,21 +119,31 @@ def _speed(v):
     return ca.sqrt(v**2 + _EPS**2) - _EPS
 
 
-def _relax_rates(robot: Robot, slip, roll):
-    """(a_L, a_R) of the module docstring: ``roll`` the rims' speeds (R_i phi_i')."""
-    mu, C, ell = robot["ground_mu"], robot["ground_slip_stiffness"], \
-        robot["ground_relaxation_length"]
+def patch_mu(robot: Robot, x_contact):
+    """The friction coefficient under a contact at world x ``x_contact``: ground_mu, and
+    ground_patch_mu on the strip of floor x in [ground_patch_x, + ground_patch_length]
+    (edges smoothed over 1 cm; length 0: no patch, exactly ground_mu)."""
+    x0, n, e = robot["ground_patch_x"], robot["ground_patch_length"], 0.01
+    on = 0.5 * (ca.tanh((x_contact - x0) / e) - ca.tanh((x_contact - x0 - n) / e))
+    return robot["ground_mu"] + (robot["ground_patch_mu"] - robot["ground_mu"]) * on
+
+
+def _relax_rates(robot: Robot, slip, roll, mu=None):
+    """(a_L, a_R) of the module docstring: ``roll`` the rims' speeds (R_i phi_i'); ``mu``
+    per wheel (default ground_mu for both)."""
+    mu = mu or (robot["ground_mu"],) * 2
+    C, ell = robot["ground_slip_stiffness"], robot["ground_relaxation_length"]
     sigma0 = C / ell
     # |slip| smoothed as _speed does, without an inner sqrt (its gradient is 0/0 at rest,
     # which the stability analysis linearises about)
-    return [sigma0 * (ca.sqrt(slip[2 * i]**2 + slip[2 * i + 1]**2 + _EPS**2) - _EPS) / mu
+    return [sigma0 * (ca.sqrt(slip[2 * i]**2 + slip[2 * i + 1]**2 + _EPS**2) - _EPS) / mu[i]
             + _speed(roll[i]) / ell for i in range(2)]
 
 
-def bristle_rates(robot: Robot, slip, bristles, roll):
+def bristle_rates(robot: Robot, slip, bristles, roll, mu=None):
     """z' of the four bristle deflections (f_contact's order): ``phi(a) (s - a z)``, the
     docstring's law with its relaxation rate limited to ``BRISTLE_RATE_MAX``."""
-    a = _relax_rates(robot, slip, roll)
+    a = _relax_rates(robot, slip, roll, mu)
     out = []
     for i in range(2):
         r = a[i] / BRISTLE_RATE_MAX
@@ -143,20 +153,22 @@ def bristle_rates(robot: Robot, slip, bristles, roll):
     return ca.vertcat(*out)
 
 
-def contact_forces(robot: Robot, slip, loads, bristles, roll):
+def contact_forces(robot: Robot, slip, loads, bristles, roll, mu=None):
     """``f_contact`` (F_long_L, F_lat_L, F_long_R, F_lat_R) of free_dynamics from the slip
     velocities (same order), the normal loads (N_L, N_R), the bristle deflections z (same
     order as slip) and the rims' rolling speeds (R_L phi_L', R_R phi_R'): the brush of the
-    module docstring, ``F = -N (sigma0 z + sigma1 z')``, |F| <= mu N."""
+    module docstring, ``F = -N (sigma0 z + sigma1 z')``, |F| <= mu N (``mu`` per wheel,
+    default ground_mu)."""
     C, ell, s1 = (robot["ground_slip_stiffness"], robot["ground_relaxation_length"],
                   robot["ground_tyre_damping"])
-    zdot = bristle_rates(robot, slip, bristles, roll)
+    mu = mu or (robot["ground_mu"],) * 2
+    zdot = bristle_rates(robot, slip, bristles, roll, mu)
     out = []
     for i in range(2):
         f = [-loads[i] * (C / ell * bristles[k] + s1 * zdot[k]) for k in (2 * i, 2 * i + 1)]
         # the damping can ask for more than the floor gives while the bristles build up
         # (the LuGre model's known overshoot): the force stays on the friction circle
-        lim = robot["ground_mu"] * loads[i]
+        lim = mu[i] * loads[i]
         # (+1e-18 N^2: the norm's gradient stays finite at zero force)
         scale = lim / ca.fmax(ca.sqrt(f[0]**2 + f[1]**2 + 1e-18), lim + 1e-12)
         out += [f[0] * scale, f[1] * scale]

@@ -11,7 +11,7 @@
 
 Writes build/controller_comparison_fbfn.md (bench_sim puts it into
 build/controller_comparison.md): the three controllers on these scenarios (plus low ground
-friction and a CoM moved by the knees) and on the paper's four simulations."""
+friction, a patch of floor with less, and a CoM moved by the knees) and on the paper's four simulations."""
 
 from __future__ import annotations
 
@@ -35,6 +35,10 @@ SCENARIOS: dict[str, dict] = {
                              plant_overrides={"ground_slope_deg": 5.0}),
     "circle, ground mu 0.3": dict(trajectory="circle", duration=30.0,
                                   plant_overrides={"ground_mu": 0.3}),
+    "circle, patch mu 0.1 on x 0..0.3 m": dict(
+        trajectory="circle", duration=30.0,
+        plant_overrides={"ground_patch_mu": 0.1, "ground_patch_x": 0.0,
+                         "ground_patch_length": 0.3}),
     "knees +3 cm at 10 s (CoM up), circle": dict(trajectory="circle", duration=25.0,
                                                  faults=("knees:height=0.03,at=10",)),
     "nominal circle": dict(trajectory="circle", duration=20.0),

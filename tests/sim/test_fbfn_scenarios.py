@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 from balbot.codegen import robot as robot_description
+from balbot.codegen.controllers import TELEMETRY
 from balbot.common.truth_layout import TRUTH
 from balbot.hil.plant import payload_overrides
 from balbot.hil.sim import SimConfig, parse_sim_fault, simulate
@@ -89,6 +90,34 @@ def test_the_weights_learn_the_payload_but_stay_inside_their_bounds(payload_runs
 def ramp_runs():
     return {c: _run(c, trajectory="line", duration=30.0,
                     plant_overrides={"ground_slope_deg": 5.0}) for c in ("smc", "fbfn")}
+
+
+def test_on_the_ramp_the_body_leans_by_the_slope_plus_what_holds_the_robot(ramp_runs) -> None:
+    """Steady on a 5 deg ramp the tyres hold the whole robot, F = (M_b + 2 M_w) g sin 5 deg,
+    with a wheel torque F R that the body's weight balances: M_b g L sin(lean) = F R, so
+    lean = asin(2.646 / 2.6 sin 5 deg 0.1 / 0.2414) = 2.11 deg against the true vertical,
+    7.11 deg against the ground's normal (the plant's pitch); the robot's own estimate (its
+    IMU) reads the 2.11."""
+    r = ramp_runs["smc"]
+    late = r.t >= 25.0
+    lean = float(np.degrees(np.mean(r.truth[late, TRUTH.index("pitch")])))
+    est = float(np.degrees(np.mean(r.telemetry[late, TELEMETRY.index("pitch")])))
+    assert lean == pytest.approx(7.11, abs=0.3)
+    assert est == pytest.approx(2.11, abs=0.3)
+
+
+def test_a_friction_patch_is_where_it_is_said_to_be() -> None:
+    import casadi as ca
+    from balbot.hil.plant import ground
+    base = robot_description.load()
+    x = ca.SX.sym("x")
+    for length, inside in ((0.3, 0.1), (0.0, 0.8)):
+        r = base.with_overrides({"ground_patch_mu": 0.1, "ground_patch_x": 1.0,
+                                 "ground_patch_length": length})
+        f = ca.Function("mu", [x], [ground.patch_mu(r, x)])
+        assert float(f(1.15)) == pytest.approx(inside, abs=1e-6)
+        assert float(f(0.9)) == pytest.approx(0.8, abs=1e-6)   # ground_mu, 10 cm before
+        assert float(f(1.4)) == pytest.approx(0.8, abs=1e-6)
 
 
 def test_on_a_5_deg_ramp_fbfn_settles_the_speed_error_at_least_twice_as_fast(ramp_runs) -> None:
