@@ -11,7 +11,8 @@
 
 Writes build/controller_comparison_fbfn.md (bench_sim puts it into
 build/controller_comparison.md): the three controllers on these scenarios (plus low ground
-friction, a patch of floor with less, and a CoM moved by the knees) and on the paper's four simulations."""
+friction, a patch of floor with less, and a CoM moved by the knees) and on the paper's four
+simulations."""
 
 from __future__ import annotations
 
