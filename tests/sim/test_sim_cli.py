@@ -37,6 +37,9 @@ def test_sim_writes_metrics_json_and_plot(tmp_path, capsys):
     (["--param", "body_mass=3"], "not a live parameter"),
     (["--trajectory", "nope.csv"], "does not exist"),
     (["--duration", "0"], "positive"),
+    (["--fault", "push:force=3"], "takes payload, knees"),
+    (["--fault", "payload:mass=-1"], "mass must be >= 0"),
+    (["--fault", "payload:weight=1"], "expected one of"),
 ])
 def test_sim_rejects_bad_input_with_a_clear_message(argv, match, capsys):
     assert main(["sim", "--duration", "1", *argv]) == 2
@@ -47,3 +50,10 @@ def test_a_bad_plant_param_is_one_line_and_names_no_hundred_parameters(capsys):
     assert main(["sim", "--duration", "1", "--plant-param", "foo=1"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and len(err) < 200 and "Traceback" not in err
+
+
+def test_sim_runs_fbfn_with_a_payload_dropped_on(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert main(["sim", "--duration", "1", "--controller", "fbfn", "--fault",
+                 "payload:mass=1,height=0.2,at=0.5", "--json", str(out)]) == 0
+    assert '"fell": false' in out.read_text()
