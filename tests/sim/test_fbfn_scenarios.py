@@ -35,8 +35,10 @@ def hf_energy(goal: np.ndarray, t: np.ndarray, f_cut: float = 10.0, t0: float = 
     """Chattering: mean-square of the wheel velocity goals' content at >= f_cut Hz (after
     t0, both wheels), by FFT; the closed loop's own motion is below 2 Hz."""
     a = t >= t0
+    n = int(a.sum())
+    if n < 2:            # a run that ended (fell) before t0
+        return float("nan")
     x = goal[a, :2] - goal[a, :2].mean(axis=0)
-    n = len(x)
     f = np.fft.rfftfreq(n, t[1] - t[0])
     spec = np.abs(np.fft.rfft(x, axis=0)) ** 2
     return float(spec[f >= f_cut].sum() / n**2)
