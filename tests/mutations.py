@@ -60,8 +60,8 @@ MUTATIONS: list[Mutation] = [
              (f"{HIL}::test_a_silent_host_stops_every_driving_mode_after_host_timeout_ms",),
              "the same, mode track"),
     Mutation("push-sign", "hil/plant/__init__.py",
-             "model.qdd(q, qd, tau, d[2], L, f_contact)",
-             "model.qdd(q, qd, tau, -d[2], L, f_contact)",
+             "model.qdd(q, qd, tau, d[2] + slope_push, L, f_contact)",
+             "model.qdd(q, qd, tau, -d[2] + slope_push, L, f_contact)",
              (f"{HIL}::test_a_push_along_the_heading_moves_and_tilts_the_robot_that_way",),
              "a push along +x (heading) must tip the body forward and move it +x"),
     Mutation("j-common-without-torque-split", "codegen/model.py",
@@ -426,6 +426,27 @@ MUTATIONS: list[Mutation] = [
              ("tests/sweep/test_batch.py::test_a_reset_copy_has_the_writable_bytes_of_a_fresh_load",),
              "issue 19: a run reuses a loaded library copy; without writing its load-time data "
              "back, statics that balbot_init / emu_init do not clear would leak between runs"),
+    Mutation("fbfn-adaptation-sign", "codegen/fbfn.py",
+             "wi + T * (gam * si * xi - leak * wi)",
+             "wi + T * (-gam * si * xi - leak * wi)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: the Lyapunov law is W' = +gamma S xi; the other sign pushes the weights "
+             "onto their bound and the surface away from 0"),
+    Mutation("fbfn-projection-removed", "codegen/fbfn.py",
+             "upd = ca.fmin(ca.fmax(wi + T * (gam * si * xi - leak * wi), -lim), lim)",
+             "upd = wi + T * (gam * si * xi - leak * wi)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: without the projection the weights are bounded only by the leak"),
+    Mutation("fbfn-not-frozen-when-saturated", "codegen/fbfn.py",
+             "ca.fmax(ca.fabs(wheel[0]), ca.fabs(wheel[1])) < 0.98 * vel_limit)",
+             "ca.fmax(ca.fabs(wheel[0]), ca.fabs(wheel[1])) < 2 * vel_limit)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: a saturated wheel does not apply the law's C; S would learn the limit"),
+    Mutation("fbfn-estimate-sign", "codegen/fbfn.py",
+             "((1.0 - keep) * ks1 * sat_b - d_b) / den",
+             "((1.0 - keep) * ks1 * sat_b + d_b) / den",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: the estimate must cancel the uncertainty, not add to it"),
 ]
 
 
