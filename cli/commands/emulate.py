@@ -32,6 +32,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                    help="change a robot.toml value of the simulated robot only (the firmware "
                         "keeps the nominal description, as on a real robot that differs)")
+    p.add_argument("--plant-file", metavar="FILE.toml",
+                   help="the simulated robot's [plant] table (`balbot identify --out`); "
+                        "--plant-param on top")
     p.add_argument("--paused", action="store_true",
                    help="start paused (resume / step through the truth socket)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -54,7 +57,10 @@ def run(args: argparse.Namespace) -> int:
         robot = load_robot(args)
         from balbot.hil.plant import validate_overrides
 
-        plant_ov = parse_overrides(args.plant_param)
+        from balbot.hil.plant_file import merged_overrides
+
+        plant_ov = merged_overrides(args.plant_file, parse_overrides(args.plant_param), robot,
+                                    emulator=True)
         validate_overrides(robot, plant_ov, emulator=True)
         plant = robot.with_overrides(plant_ov)
         if args.eeprom is not None and not args.eeprom.parent.is_dir():
@@ -67,6 +73,6 @@ def run(args: argparse.Namespace) -> int:
                                paused=args.paused, duration_s=args.duration,
                                eeprom=args.eeprom)
         return run_emulator(robot, opts, lib=args.lib,
-                            plant_robot=plant if args.plant_param else None)
+                            plant_robot=plant if plant_ov else None)
     except (ValueError, FaultError, RobotDescriptionError, BuildError) as exc:
         raise BalbotError(str(exc)) from None

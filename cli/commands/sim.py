@@ -29,6 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--controller", choices=("smc", "lqr"), default="smc")
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                    help="change the simulated robot only (controllers stay nominal)")
+    p.add_argument("--plant-file", metavar="FILE.toml",
+                   help="the simulated robot's [plant] table (`balbot identify --out`); "
+                        "--plant-param on top")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a live controller parameter (gain or limit)")
     p.add_argument("--step-under-wheel", choices=("left", "right"))
@@ -65,8 +68,10 @@ def run(args: argparse.Namespace) -> int:
         check_image_path(args.plot, "--plot")
     try:
         nominal = load()
-        plant = parse_overrides(args.plant_param)
         from balbot.hil.plant import validate_overrides
+        from balbot.hil.plant_file import merged_overrides
+
+        plant = merged_overrides(args.plant_file, parse_overrides(args.plant_param), nominal)
 
         validate_overrides(nominal, plant)  # names, finiteness, bounds: before the run
         live = parse_overrides(args.param)

@@ -27,6 +27,10 @@ def add_engine_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--strict", action="store_true",
                    help="refuse [plant.pending] parameters the plant does not have, "
                         "instead of skipping them")
+    p.add_argument("--plant-file", metavar="FILE.toml",
+                   help="centre the spec's robots on this plant file's [plant] table "
+                        "(`balbot identify --out`): rel/normal draws around its values, its "
+                        "other values fixed (give it again with --resume / --replay)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -53,7 +57,16 @@ def load(args: argparse.Namespace) -> Any:
     from balbot.hil.sweep.spec import SpecError, load_spec
 
     try:
-        spec = load_spec(args.spec, strict=args.strict)
+        centre, fixed = _centre(args)
+        spec = load_spec(args.spec, strict=args.strict, robot=centre)
+        if fixed:       # the file's values the spec does not draw: every robot has them
+            from dataclasses import replace
+
+            from balbot.hil.sweep.spec import Dist
+
+            drawn = {d.name for d in spec.dists}
+            spec = replace(spec, dists=spec.dists + tuple(
+                Dist(n, "fixed", value=v) for n, v in fixed.items() if n not in drawn))
         if args.robots is not None:
             spec = spec.with_robots(args.robots)
         if getattr(args, "spec_seed", None) is not None:
@@ -64,6 +77,26 @@ def load(args: argparse.Namespace) -> Any:
         print(f"note: [plant.pending] {name} skipped: the plant has no such parameter yet",
               file=sys.stderr)
     return spec
+
+
+def _centre(args: argparse.Namespace) -> Any:
+    """(the robot the spec's draws centre on, the plant file's values): robot.toml and none
+    without --plant-file."""
+    if getattr(args, "plant_file", None) is None:
+        return None, {}
+    from balbot.codegen.robot import RobotDescriptionError
+    from balbot.codegen.robot import load as load_robot
+    from balbot.hil.plant_file import read_plant_file
+
+    nominal = load_robot()
+    try:
+        values = read_plant_file(args.plant_file, nominal)
+    except RobotDescriptionError as exc:
+        raise BalbotError(str(exc)) from None
+    try:
+        return nominal.with_overrides(values), values
+    except RobotDescriptionError as exc:
+        raise BalbotError(str(exc)) from None
 
 
 def engine(args: argparse.Namespace) -> Any:
