@@ -56,7 +56,6 @@ def run(args: argparse.Namespace) -> int:
     try:
         robot = load_robot(args)
         from balbot.hil.plant import validate_overrides
-
         from balbot.hil.plant_file import merged_overrides
 
         plant_ov = merged_overrides(args.plant_file, parse_overrides(args.plant_param), robot,
