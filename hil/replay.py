@@ -188,7 +188,9 @@ class Replayer:
         self.plant = {k: ca.Function(f.name(), f.sx_in(), f.call(f.sx_in()), f.name_in(),
                                      f.name_out(), {"cse": True})
                       for k, f in build_plant(plant_robot, runtime=True).items()}
-        self.step = ctl.build_blocks(self.nominal)["control_step"]
+        self.step = compiled(ctl.build_blocks(self.nominal)["control_step"])
+        for name in ("sensors", "supply", "truth"):
+            self.plant[name] = compiled(self.plant[name])
         params = ctl.default_params(self.nominal)
         names = [p.name for p in self.nominal.tunables()]
         for name, value in rec.params.items():
@@ -324,3 +326,90 @@ class Replayer:
                                       dts, nz, p)
             x, cimu, imu_out, acc_out = (np.array(v).ravel() for v in (x_n, c_n, io, ao))
         return {c: v[:n_done] for c, v in out.items()}
+
+
+#: What `balbot replay` compares: column, unit shown, factor from the telemetry's unit.
+COMPARED = (("pitch", "deg", 180 / math.pi), ("v", "cm/s", 100.0),
+            ("yaw_rate", "deg/s", 180 / math.pi), ("pitch_rate", "deg/s", 180 / math.pi))
+COMPARE_FROM_S = 0.5        # the replay's own start transient left out
+
+
+def compare(rec: Recording, out: dict[str, np.ndarray]) -> dict[str, float]:
+    """RMS differences replay - recording (robot's telemetry on both sides), after
+    COMPARE_FROM_S: ``rms_<column>_<unit>`` and ``rms_path_m`` (the odometry's x-y)."""
+    n = len(out["pitch"])
+    k = np.arange(n)
+    keep = (k * (rec.t[1] - rec.t[0]) >= COMPARE_FROM_S) & rec.seen[:n]
+    m: dict[str, float] = {}
+    for c, unit, f in COMPARED:
+        d = (out[c] - rec.columns[c][:n])[keep] * f
+        m[f"rms_{c}_{unit.replace('/', '_per_')}"] = float(np.sqrt(np.mean(d ** 2)))
+    dp = np.hypot(out["x"] - rec.columns["x"][:n], out["y"] - rec.columns["y"][:n])[keep]
+    m["rms_path_m"] = float(np.sqrt(np.mean(dp ** 2)))
+    m["replayed_s"] = float(n * (rec.t[1] - rec.t[0]))
+    m["fell"] = bool(n < len(rec))
+    return m
+
+
+def plot_comparison(rec: Recording, outs: dict[str, dict[str, np.ndarray]], path: str | Path,
+                    title: str = "") -> Path:
+    """Robot against each replay (``outs``: label -> replay): pitch, speed, yaw rate, path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    fig, ax = plt.subplots(2, 2, figsize=(12, 8))
+    panels = (("pitch", "pitch [deg]", 180 / math.pi), ("v", "speed [m/s]", 1.0),
+              ("yaw_rate", "yaw rate [deg/s]", 180 / math.pi))
+    for a, (c, label, f) in zip(ax.flat[:3], panels, strict=True):
+        a.plot(rec.t, rec.columns[c] * f, "k", lw=1.2, label="robot")
+        for i, (name, out) in enumerate(outs.items()):
+            n = len(out[c])
+            a.plot(rec.t[:n], out[c] * f, f"C{i}", lw=0.9, label=name)
+        a.set_xlabel("t [s]"), a.set_ylabel(label), a.grid(True), a.legend(loc="best")
+    a = ax[1, 1]
+    a.plot(rec.columns["x"], rec.columns["y"], "k", lw=1.2, label="robot (odometry)")
+    for i, (name, out) in enumerate(outs.items()):
+        a.plot(out["x"], out["y"], f"C{i}", lw=0.9, label=name)
+    a.set_xlabel("x [m]"), a.set_ylabel("y [m]"), a.set_title("path"), a.axis("equal")
+    a.grid(True), a.legend(loc="best")
+    fig.suptitle(title or f"{rec.path.name}: robot against simulation")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_both(rec: Recording, outs: dict[str, dict[str, np.ndarray]], path: str | Path,
+               metadata: dict[str, dict[str, str]] | None = None) -> int:
+    """An MCAP with the robot's telemetry (``/robot/telemetry``) and each replay's
+    (``/<label>/telemetry``), COLUMNS on the control-period grid, log time = robot time;
+    returns messages written."""
+    from mcap.writer import Writer
+
+    schema = json.dumps({"type": "object", "properties": {
+        "t": {"type": "number", "description": "s from the experiment's start"},
+        **{c: {"type": "number"} for c in COLUMNS}}}).encode()
+    count = 0
+    with Path(path).open("wb") as f:
+        w = Writer(f)
+        w.start(profile="", library="balbot replay")
+        sid = w.register_schema("balbot.ReplayTelemetry", "jsonschema", schema)
+        series = {"robot": {c: rec.columns[c] for c in COLUMNS}, **outs}
+        chans = {name: w.register_channel(f"/{name}/telemetry", "json", sid)
+                 for name in series}
+        for name, vals in (metadata or {}).items():
+            w.add_metadata(name, dict(vals))
+        for k in range(len(rec)):
+            ns = int(round(rec.t[k] * 1e9))
+            for name, cols in series.items():
+                if k >= len(cols["pitch"]):
+                    continue
+                msg = {"t": float(rec.t[k]), **{c: float(cols[c][k]) for c in COLUMNS}}
+                w.add_message(chans[name], log_time=ns, publish_time=ns,
+                              data=json.dumps(msg).encode())
+                count += 1
+        w.finish()
+    return count
