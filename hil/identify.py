@@ -72,6 +72,11 @@ SCALES = {"pitch": math.radians(0.05), "pitch_rate": math.radians(1.0), "v": 0.0
           "yaw_rate": 0.01, "wheel_goal_l": 3.0, "wheel_goal_r": 3.0}
 COST = tuple(SCALES)
 BURN_IN_S = 0.5
+#: Forward-difference step on log(value) (3 %): the replay's quantised sensors make the cost
+#: rough below ~1 %, so the Jacobian is a secant over that scale.
+FD_STEP = 0.03
+MAX_STEP = 0.3          # at most 30 % (0.3 deg of bias) per iteration
+REL_TOL = 2e-3          # stop when an iteration gains less than this of the cost
 
 
 @dataclass
@@ -129,10 +134,8 @@ def _neff_ratio(r: np.ndarray, blocks: int) -> float:
 
 def identify(rec: Recording, *, nominal: Robot | None = None,
              progress: Callable[[str], None] = lambda _: None,
-             max_iterations: int = 8) -> Identified:
+             max_iterations: int = 10) -> Identified:
     """Fit FREE and the latency to ``rec`` (module docstring)."""
-    from scipy.optimize import least_squares
-
     nominal = nominal or load()
     t_start = time.perf_counter()
     rp = Replayer(rec, nominal=nominal)
@@ -164,35 +167,51 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     lat = min(profile, key=profile.get)
     progress(f"latency (coarse): {lat * dtp * 1e3:.0f} ms")
 
-    def fit(z0: np.ndarray, lat: int, nfev: int) -> np.ndarray:
-        lo = np.array([-20.0 if n in ADDITIVE else math.log(0.2) for n in FREE])
-        hi = np.array([20.0 if n in ADDITIVE else math.log(5.0) for n in FREE])
-        sol = least_squares(lambda zz: res_at(zz, lat), np.clip(z0, lo, hi), bounds=(lo, hi),
-                            method="trf", diff_step=0.01, x_scale=1.0, max_nfev=nfev,
-                            xtol=1e-4, ftol=1e-5)
-        return sol.x
+    lo = np.array([-20.0 if n in ADDITIVE else math.log(0.2) for n in FREE])
+    hi = np.array([20.0 if n in ADDITIVE else math.log(5.0) for n in FREE])
 
-    z = fit(z, lat, max_iterations)
-    progress(f"fit at {lat * dtp * 1e3:.0f} ms: cost {cost(z, lat):.4g}")
-    # the latency's neighbours with the fitted robot; move and refit while one is better
-    for _ in range(6):
-        for d in (-1, 1):
-            profile[lat + d] = cost(z, lat + d) if lat + d >= 0 else math.inf
+    def jacobian(z: np.ndarray, lat: int, r: np.ndarray) -> np.ndarray:
+        J = np.empty((len(r), len(FREE)))
+        for i in range(len(FREE)):
+            zz = z.copy()
+            zz[i] += FD_STEP
+            J[:, i] = (res_at(zz, lat) - r) / FD_STEP
+        return J
+
+    # Levenberg-Marquardt on z, the latency's neighbours tried after each step
+    lam = 1e-3
+    for it in range(max_iterations):
+        r = res_at(z, lat)
+        c0 = float(r @ r)
+        J = jacobian(z, lat, r)
+        g, H = J.T @ r, J.T @ J
+        accepted = False
+        for _ in range(4):
+            dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
+            dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
+            zn = np.clip(z + dz, lo, hi)
+            if cost(zn, lat) < c0:
+                z, accepted, lam = zn, True, max(lam / 4, 1e-6)
+                break
+            lam *= 8
+        for d in (-1, 1):          # the latency grid around it, with the robot so far
+            if lat + d >= 0:
+                profile[lat + d] = cost(z, lat + d)
         profile[lat] = cost(z, lat)
-        best = min((lat - 1, lat, lat + 1), key=lambda k: profile[k])
-        if best == lat:
-            break
+        best = min((k for k in (lat - 1, lat, lat + 1) if k in profile), key=profile.get)
+        moved = best != lat
         lat = best
-        z = fit(z, lat, max(3, max_iterations // 2))
-        progress(f"fit at {lat * dtp * 1e3:.0f} ms: cost {cost(z, lat):.4g}")
+        c1 = profile[lat]
+        progress(f"iteration {it + 1}: cost {c1:.4g}, latency {lat * dtp * 1e3:.0f} ms, "
+                 + ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
+        if not moved and (not accepted or c0 - c1 < REL_TOL * c0):
+            break
+    for d in (-1, 1):               # the latency's curvature at the final robot
+        if lat + d >= 0:
+            profile[lat + d] = cost(z, lat + d)
     r = res_at(z, lat)
-    # Gauss-Newton covariance from a forward-difference Jacobian at the optimum
-    h = 0.01
-    J = np.empty((len(r), len(FREE)))
-    for i in range(len(FREE)):
-        zz = z.copy()
-        zz[i] += h
-        J[:, i] = (res_at(zz, lat) - r) / h
+    # Gauss-Newton covariance from the forward-difference Jacobian at the optimum
+    J = jacobian(z, lat, r)
     n_res, n_par = len(r), len(FREE)
     s2 = float(r @ r) / max(1, n_res - n_par)
     s2 *= _neff_ratio(r, len(COST))

@@ -73,7 +73,8 @@ def compiled(f: ca.Function) -> ca.Function:
         cg.add(f)
         cg.generate(td + os.sep)
         text = src.read_text()
-    key = hashlib.sha256((cc + text).encode()).hexdigest()[:16]
+    flags = ["-O2", "-shared", "-fPIC"]
+    key = hashlib.sha256((cc + " ".join(flags) + text).encode()).hexdigest()[:16]
     out = build_dir() / "replay"
     so = out / f"{f.name()}_{key}.so"
     if not so.exists():
@@ -81,7 +82,7 @@ def compiled(f: ca.Function) -> ca.Function:
         c = out / f"{f.name()}_{key}.c"
         c.write_text(text)
         tmp = so.with_suffix(f".{os.getpid()}.tmp")
-        r = subprocess.run([cc, "-O1", "-shared", "-fPIC", "-o", str(tmp), str(c), "-lm"],
+        r = subprocess.run([cc, *flags, "-o", str(tmp), str(c), "-lm"],
                            capture_output=True, text=True)
         if r.returncode != 0:
             return f.expand()

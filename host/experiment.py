@@ -118,7 +118,7 @@ def run_experiment(robot: Any, *, scale: float = 1.0, max_tilt_deg: float = 20.0
                 break
             res.frames += 1
             if tel["mode"] != P.Mode.TELEOP:
-                if res.t0_us is None:
+                if res.t0_us is None and res.frames < 2 * control_hz:
                     continue                    # frames from before the switch
                 res.stopped = f"the robot left teleop (mode {P.enum_name('mode', tel['mode'])})"
                 break
