@@ -19,11 +19,13 @@ at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient):
 
 over ``c`` in COST (pitch, pitch rate, speed, yaw rate, both wheel goals), ``sigma_c`` each
 column's scale (SCALES: roughly what sensor noise leaves between two runs of the same robot),
-minimised by Levenberg-Marquardt (scipy least_squares, trust region, forward-difference
-Jacobian: one replay per parameter), on ``log(value / robot.toml's)`` (the IMU bias in
-degrees). The actuation latency moves the plant's goals by whole plant steps (1 ms at
-1 kHz), so it is not differentiable: it is searched on that grid (coarse, then the
-neighbours) around the continuous fit, which is redone at each step.
+minimised by Levenberg-Marquardt on ``log(value / robot.toml's)`` (the IMU bias in
+degrees), the Jacobian by forward differences (a replay per parameter, FD_STEP: the
+quantised sensors make the cost rough below ~1 %) once and then by Broyden's rank-one
+updates (a replay per iteration). The actuation latency moves the plant's goals by whole
+plant steps (1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's
+robot first, then, each time the fit has converged, its two neighbours, moving while one
+is better.
 
 Uncertainty. Gauss-Newton: ``Cov = s^2 (J^T J)^-1`` at the optimum, ``s^2`` the residual
 variance ``S / (N - n)``, times ``N / N_eff`` because the residuals of neighbouring periods
@@ -134,7 +136,7 @@ def _neff_ratio(r: np.ndarray, blocks: int) -> float:
 
 def identify(rec: Recording, *, nominal: Robot | None = None,
              progress: Callable[[str], None] = lambda _: None,
-             max_iterations: int = 10) -> Identified:
+             max_iterations: int = 30) -> Identified:
     """Fit FREE and the latency to ``rec`` (module docstring)."""
     nominal = nominal or load()
     t_start = time.perf_counter()
@@ -162,7 +164,7 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     progress(f"nominal robot: cost {cost_nominal:.4g}")
     # the latency, coarse then fine, at the nominal robot
     profile = {lat0: cost_nominal}
-    for lat in range(2, 27, 4):
+    for lat in range(3, 24, 5):
         profile[lat] = cost(z, lat)
     lat = min(profile, key=profile.get)
     progress(f"latency (coarse): {lat * dtp * 1e3:.0f} ms")
@@ -178,34 +180,47 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
             J[:, i] = (res_at(zz, lat) - r) / FD_STEP
         return J
 
-    # Levenberg-Marquardt on z, the latency's neighbours tried after each step
+    # Levenberg-Marquardt on z at a fixed latency until it gains less than REL_TOL, the
+    # Jacobian by forward differences once, then Broyden's rank-one updates (a replay per
+    # iteration, not one per parameter); then the latency's neighbours, and on again from
+    # the better one until neither is
     lam = 1e-3
+    r = res_at(z, lat)
+    J = jacobian(z, lat, r)
+    fresh = True
     for it in range(max_iterations):
-        r = res_at(z, lat)
         c0 = float(r @ r)
-        J = jacobian(z, lat, r)
         g, H = J.T @ r, J.T @ J
-        accepted = False
-        for _ in range(4):
-            dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
-            dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
-            zn = np.clip(z + dz, lo, hi)
-            if cost(zn, lat) < c0:
-                z, accepted, lam = zn, True, max(lam / 4, 1e-6)
-                break
+        dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
+        dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
+        zn = np.clip(z + dz, lo, hi)
+        rn = res_at(zn, lat)
+        c1 = float(rn @ rn)
+        step = zn - z
+        if step @ step > 0:                 # Broyden: J step = rn - r from here on
+            J += np.outer(rn - r - J @ step, step) / float(step @ step)
+        if c1 < c0:
+            z, r, lam, fresh = zn, rn, max(lam / 4, 1e-6), False
+        else:
             lam *= 8
-        for d in (-1, 1):          # the latency grid around it, with the robot so far
+            if not fresh:                   # the updated Jacobian misled: measure it again
+                J, fresh = jacobian(z, lat, r), True
+        progress(f"iteration {it + 1}: cost {min(c0, c1):.4g} at {lat * dtp * 1e3:.0f} ms, "
+                 + ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
+        if c1 < c0 and c0 - c1 >= REL_TOL * c0:
+            continue
+        if c1 >= c0 and lam < 1e3:
+            continue
+        for d in (-1, 1):                   # converged at this latency: its neighbours
             if lat + d >= 0:
                 profile[lat + d] = cost(z, lat + d)
-        profile[lat] = cost(z, lat)
+        profile[lat] = float(r @ r)
         best = min((k for k in (lat - 1, lat, lat + 1) if k in profile), key=profile.get)
-        moved = best != lat
-        lat = best
-        c1 = profile[lat]
-        progress(f"iteration {it + 1}: cost {c1:.4g}, latency {lat * dtp * 1e3:.0f} ms, "
-                 + ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-        if not moved and (not accepted or c0 - c1 < REL_TOL * c0):
+        if best == lat:
             break
+        lat, lam = best, 1e-3
+        r = res_at(z, lat)
+        progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {float(r @ r):.4g}")
     for d in (-1, 1):               # the latency's curvature at the final robot
         if lat + d >= 0:
             profile[lat + d] = cost(z, lat + d)

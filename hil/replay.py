@@ -189,9 +189,7 @@ class Replayer:
         self.plant = {k: ca.Function(f.name(), f.sx_in(), f.call(f.sx_in()), f.name_in(),
                                      f.name_out(), {"cse": True})
                       for k, f in build_plant(plant_robot, runtime=True).items()}
-        self.step = compiled(ctl.build_blocks(self.nominal)["control_step"])
-        for name in ("sensors", "supply", "truth"):
-            self.plant[name] = compiled(self.plant[name])
+        self.step = ctl.build_blocks(self.nominal)["control_step"]
         params = ctl.default_params(self.nominal)
         names = [p.name for p in self.nominal.tunables()]
         for name, value in rec.params.items():
@@ -206,33 +204,47 @@ class Replayer:
     def robot(self, values: dict[str, float]) -> Robot:
         return self.nominal.with_overrides({**self.base, **values})
 
-    def _period(self, latency: int) -> ca.Function:
-        """One control period of plant steps (hil/sim.py's, with ``p`` an input)."""
-        if latency in self._periods:
-            return self._periods[latency]
-        pstep, imu_raw, cimu_step = (self.plant[n] for n in ("plant_step", "imu_raw",
-                                                             "cimu_step"))
+    def _period(self, latency_steps: int) -> ca.Function:
+        """One control period of the closed loop in one compiled call (a call costs as much
+        as a few plant steps, so one, not five): the sensors read at the period's start,
+        ``control_step``, then the plant steps of hil/sim.py with the goals the latency
+        gives (the older ``u_applied`` until ``latency`` plant steps have passed, then the
+        new one: this period's goal, or with whole periods of delay ``u_next`` from the
+        caller's queue), the IMU library sampling in between (``flags``/``dts``)."""
+        if latency_steps in self._periods:
+            return self._periods[latency_steps]
+        delay_periods, latency = divmod(latency_steps, self.sub)
+        pl = self.plant
         sub = self.sub
-        xs, u_old, u_new, ds = (ca.MX.sym(n, k) for n, k in
-                                (("x", NX), ("u_old", 4), ("u_new", 4), ("d", ND)))
-        p = ca.MX.sym("p", len(RUNTIME))
-        cs, imu_prev = ca.MX.sym("cimu", imu.NCIMU), ca.MX.sym("imu_prev", 5)
-        acc_prev = ca.MX.sym("acc_prev", 3)
-        flags, dts = ca.MX.sym("flags", sub), ca.MX.sym("dts", sub)
-        noise = ca.MX.sym("noise", imu.NRAW_NOISE, sub)
-        xp, cp, io, ao = xs, cs, imu_prev, acc_prev
+        sym = ca.MX.sym
+        x, cs, imu_prev, acc_prev = (sym("x", NX), sym("cimu", imu.NCIMU), sym("imu_prev", 5),
+                                     sym("acc_prev", 3))
+        state, ticks_prev, first = sym("state", len(ctl.STATE)), sym("ticks_prev", 2), sym("first")
+        u_applied, u_next, cmd, ds = sym("u_applied", 4), sym("u_next", 4), sym("cmd", 5), \
+            sym("d", ND)
+        flags, dts, noise = sym("flags", sub), sym("dts", sub), sym("noise", imu.NRAW_NOISE, sub)
+        p, params = sym("p", len(RUNTIME)), sym("params", len(self.params))
+        _l, wvel, wticks, kticks = pl["sensors"](x, u_applied, ds, ca.DM.zeros(5), p)
+        dticks = ca.if_else(first, ca.DM.zeros(2), wticks - ticks_prev)
+        battery_v = pl["supply"](x, u_applied, ds, p)
+        sens = ca.vertcat(imu_prev, wvel, dticks, kticks, battery_v, acc_prev)
+        goal, state_n, tel = self.step(sens, state, ca.DM.zeros(6), cmd, params)
+        tr = pl["truth"](x, ds, p)
+        u_old, u_new = u_applied, (goal if delay_periods == 0 else u_next)
+        xp, cp, io, ao = x, cs, imu_prev, acc_prev
         for i in range(sub):
-            ui = u_old if i < latency else u_new
-            xp = pstep(xp, ui, ds, p)
-            a, g = imu_raw(xp, u_old if i + 1 < latency else u_new, ds, noise[:, i], p)
-            c_n, rpy, gd, words = cimu_step(cp, a, g, dts[i], p)
+            xp = pl["plant_step"](xp, u_old if i < latency else u_new, ds, p)
+            a, g = pl["imu_raw"](xp, u_old if i + 1 < latency else u_new, ds, noise[:, i], p)
+            c_n, rpy, gd, words = pl["cimu_step"](cp, a, g, dts[i], p)
             cp = ca.if_else(flags[i], c_n, cp)
             io = ca.if_else(flags[i], ca.vertcat(rpy[0:2], gd), io)
             ao = ca.if_else(flags[i], words[0:3], ao)
-        f = ca.Function(f"replay_period_{latency}", [xs, cs, imu_prev, acc_prev, u_old, u_new,
-                                                     ds, flags, dts, noise, p], [xp, cp, io, ao])
-        self._periods[latency] = compiled(f)
-        return self._periods[latency]
+        f = ca.Function(f"replay_period_{latency_steps}",
+                        [x, cs, imu_prev, acc_prev, state, ticks_prev, first, u_applied, u_next,
+                         cmd, ds, flags, dts, noise, p, params],
+                        [xp, cp, io, ao, state_n, wticks, goal, tel, tr])
+        self._periods[latency_steps] = compiled(f)
+        return self._periods[latency_steps]
 
     def run(self, values: dict[str, float] | None = None, *, until: int | None = None
             ) -> dict[str, np.ndarray]:
@@ -240,12 +252,14 @@ class Replayer:
         as ``truth_<name>``) on the recording's grid; a fallen run ends early (shorter)."""
         values = dict(values or {})
         robot = self.robot(values)
-        p = plant_params(robot)
+        p = ca.DM(plant_params(robot))
+        params = ca.DM(self.params)
         dtp, sub, T = self.dtp, self.sub, self.T
         latency_steps = int(round(robot["actuation_latency"] / dtp))
-        delay_periods, latency = divmod(latency_steps, sub)
-        period = self._period(latency)
-        sensors, truth_f, supply = (self.plant[n] for n in ("sensors", "truth", "supply"))
+        if latency_steps < 0:
+            raise ValueError("actuation_latency must not be negative")
+        delay_periods = latency_steps // sub
+        period = self._period(latency_steps)
         imu_raw, cimu_step = self.plant["imu_raw"], self.plant["cimu_step"]
         rec = self.rec
         n_rec = len(rec) if until is None else min(until, len(rec))
@@ -258,9 +272,11 @@ class Replayer:
         state = np.zeros(len(ctl.STATE))
         kz = self.nominal["knee_zero_ticks"]
         u_rest = np.array([0.0, 0.0, kz, kz])
-        fifo = deque([u_rest] * (delay_periods + 1), maxlen=delay_periods + 1)
+        # goals on their way: the one applied after this period is queue[0] (whole periods
+        # of delay; none: this period's own goal, inside the compiled period)
+        queue = deque([u_rest] * delay_periods)
         u_applied = u_rest
-        ticks_prev = None
+        ticks_prev = np.zeros(2)
         cimu = np.array(imu.cimu_settled_state(robot, pitch=0.0))
         dt_us = int(round(dtp * 1e6))
         imu_us = int(round(1e6 / imu.update_hz(self.nominal)))
@@ -277,13 +293,10 @@ class Replayer:
         out = {c: np.full(n_rec, np.nan) for c in COLUMNS}
         for name in TRUTH:
             out[f"truth_{name}"] = np.full(n_rec, np.nan)
+        pitch_i = TRUTH.index("pitch")
         n_done = 0
         for k in range(n_pre + n_rec):
             j = k - n_pre                       # the recording's period (< 0: pre-roll)
-            _l, wvel, wticks, kticks = (np.array(v).ravel() for v in
-                                        sensors(x, u_applied, d, np.zeros(5), p))
-            dticks = np.zeros(2) if ticks_prev is None else wticks - ticks_prev
-            ticks_prev = wticks
             if j < 0:
                 cmd = [0.0, 0.0, 0.0, 0.0, 1.0 if k == 0 else 0.0]
             else:
@@ -292,24 +305,6 @@ class Replayer:
             if j == 0:                          # the odometry at the recorded start pose
                 for c in ("x", "y", "theta"):
                     state[ctl.STATE.index(c)] = rec.columns[c][0]
-            battery_v = float(supply(x, u_applied, d, p))
-            sens = np.concatenate([imu_out, wvel, dticks, kticks, [battery_v], acc_out])
-            goal, state_n, tel = self.step(sens, state, [0.0] * 6, cmd, self.params)
-            state = np.array(state_n).ravel()
-            goal = np.array(goal).ravel()
-            if j >= 0:
-                tel = np.array(tel).ravel()
-                for c, i in zip(tel_names, tel_idx, strict=True):
-                    out[c][j] = tel[i]
-                out["wheel_goal_l"][j], out["wheel_goal_r"][j] = goal[0], goal[1]
-                tr = np.array(truth_f(x, d, p)).ravel()
-                for i, name in enumerate(TRUTH):
-                    out[f"truth_{name}"][j] = tr[i]
-                n_done = j + 1
-                if abs(tr[TRUTH.index("pitch")]) > math.radians(80):
-                    break
-            fifo.append(goal)
-            u_old, u_applied = u_applied, fifo[0]
             t0_us = k * sub * dt_us
             flag, dts = np.zeros(sub), np.zeros(sub)
             for i in range(sub):
@@ -323,9 +318,25 @@ class Replayer:
                 if flag[i]:
                     walk += np.sqrt(dts[i]) * walk_rng.standard_normal(imu.NWALK)
                 nz[imu.NWHITE:, i] = walk
-            x_n, c_n, io, ao = period(x, cimu, imu_out, acc_out, u_old, u_applied, d, flag,
-                                      dts, nz, p)
-            x, cimu, imu_out, acc_out = (np.array(v).ravel() for v in (x_n, c_n, io, ao))
+            u_next = queue[0] if delay_periods else u_rest
+            res = period(x, cimu, imu_out, acc_out, state, ticks_prev, float(k == 0),
+                         u_applied, u_next, cmd, d, flag, dts, nz, p, params)
+            x, cimu, imu_out, acc_out, state, ticks_prev, goal, tel, tr = (
+                np.array(v).ravel() for v in res)
+            if delay_periods:
+                queue.append(goal)
+                u_applied = queue.popleft()
+            else:
+                u_applied = goal
+            if j >= 0:
+                for c, i in zip(tel_names, tel_idx, strict=True):
+                    out[c][j] = tel[i]
+                out["wheel_goal_l"][j], out["wheel_goal_r"][j] = goal[0], goal[1]
+                for i, name in enumerate(TRUTH):
+                    out[f"truth_{name}"][j] = tr[i]
+                n_done = j + 1
+                if abs(tr[pitch_i]) > math.radians(80):
+                    break
         return {c: v[:n_done] for c, v in out.items()}
 
 

@@ -406,6 +406,16 @@ MUTATIONS: list[Mutation] = [
              "{%- for name in sent[:-1] %}",
              ("tests/firmware/test_telemetry_generated.py",),
              "a value added to TELEMETRY and the spec must reach the wire with no hand edit"),
+    Mutation("experiment-no-zero-on-exit", "host/experiment.py",
+             "            robot.send_setpoint(0.0, 0.0, 0.0)\n        except Exception:",
+             "            pass\n        except Exception:",
+             ("tests/host/test_experiment.py::"
+              "test_ctrl_c_stops_the_robot_and_keeps_what_was_done",),
+             "issue 20: Ctrl-C while the experiment drives at 0.15 m/s must zero the setpoint"),
+    Mutation("experiment-ignores-tilt", "host/experiment.py",
+             "abs(tel[\"pitch\"]) > tilt or", "abs(tel[\"pitch\"]) > 10 * tilt or",
+             ("tests/host/test_experiment.py::test_a_fault_tilt_or_mode_change_stops_it",),
+             "issue 20: the experiment stops on a tilt beyond --max-tilt-deg (25 > 20 deg)"),
 ]
 
 

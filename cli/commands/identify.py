@@ -24,8 +24,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("recording", metavar="RUN.mcap", help="from balbot experiment --record")
     p.add_argument("--out", type=Path, default=Path("robot-id.toml"), metavar="FILE.toml",
                    help="the plant file to write (default robot-id.toml)")
-    p.add_argument("--max-iterations", type=int, default=8,
-                   help="replays the fit may spend per latency step (default 8)")
+    p.add_argument("--max-iterations", type=int, default=30,
+                   help="Levenberg-Marquardt iterations at most (default 30)")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.set_defaults(func=run)
 
