@@ -187,7 +187,7 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     lam = 1e-3
     r = res_at(z, lat)
     J = jacobian(z, lat, r)
-    fresh = True
+    fresh, rejected = True, 0
     for it in range(max_iterations):
         c0 = float(r @ r)
         g, H = J.T @ r, J.T @ J
@@ -200,16 +200,16 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
         if step @ step > 0:                 # Broyden: J step = rn - r from here on
             J += np.outer(rn - r - J @ step, step) / float(step @ step)
         if c1 < c0:
-            z, r, lam, fresh = zn, rn, max(lam / 4, 1e-6), False
+            z, r, lam, fresh, rejected = zn, rn, max(lam / 4, 1e-6), False, 0
         else:
-            lam *= 8
+            lam, rejected = lam * 8, rejected + 1
             if not fresh:                   # the updated Jacobian misled: measure it again
                 J, fresh = jacobian(z, lat, r), True
         progress(f"iteration {it + 1}: cost {min(c0, c1):.4g} at {lat * dtp * 1e3:.0f} ms, "
                  + ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
         if c1 < c0 and c0 - c1 >= REL_TOL * c0:
             continue
-        if c1 >= c0 and lam < 1e3:
+        if c1 >= c0 and rejected < 3:      # three shorter steps refused: converged
             continue
         for d in (-1, 1):                   # converged at this latency: its neighbours
             if lat + d >= 0:
