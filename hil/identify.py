@@ -180,49 +180,60 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
             J[:, i] = (res_at(zz, lat) - r) / FD_STEP
         return J
 
-    # Levenberg-Marquardt on z at a fixed latency until it gains less than REL_TOL, the
-    # Jacobian by forward differences once, then Broyden's rank-one updates (a replay per
-    # iteration, not one per parameter); then the latency's neighbours, and on again from
-    # the better one until neither is
-    lam = 1e-3
-    r = res_at(z, lat)
-    J = jacobian(z, lat, r)
-    fresh, rejected = True, 0
-    for it in range(max_iterations):
-        c0 = float(r @ r)
-        g, H = J.T @ r, J.T @ J
-        dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
-        dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
-        zn = np.clip(z + dz, lo, hi)
-        rn = res_at(zn, lat)
-        c1 = float(rn @ rn)
-        step = zn - z
-        if step @ step > 0:                 # Broyden: J step = rn - r from here on
-            J += np.outer(rn - r - J @ step, step) / float(step @ step)
-        if c1 < c0:
-            z, r, lam, fresh, rejected = zn, rn, max(lam / 4, 1e-6), False, 0
-        else:
-            lam, rejected = lam * 8, rejected + 1
-            if not fresh:                   # the updated Jacobian misled: measure it again
-                J, fresh = jacobian(z, lat, r), True
-        progress(f"iteration {it + 1}: cost {min(c0, c1):.4g} at {lat * dtp * 1e3:.0f} ms, "
-                 + ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-        if c1 < c0 and c0 - c1 >= REL_TOL * c0:
-            continue
-        if c1 >= c0 and rejected < 3:      # three shorter steps refused: converged
-            continue
-        for d in (-1, 1):                   # converged at this latency: its neighbours
-            if lat + d >= 0:
-                profile[lat + d] = cost(z, lat + d)
-        profile[lat] = float(r @ r)
-        best = min((k for k in (lat - 1, lat, lat + 1) if k in profile), key=profile.get)
-        if best == lat:
-            break
-        lat, lam = best, 1e-3
+    def lm(z: np.ndarray, lat: int, J: np.ndarray, iterations: int
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Levenberg-Marquardt on z at one latency, from the Jacobian J (measured by
+        forward differences or carried over), updated by Broyden's rank-one formula (a
+        replay per iteration, not one per parameter); measured again when an updated one
+        misled; converged after three refused steps or a gain below REL_TOL."""
+        lam, fresh, rejected = 1e-3, False, 0
         r = res_at(z, lat)
-        progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {float(r @ r):.4g}")
-    for d in (-1, 1):               # the latency's curvature at the final robot
-        if lat + d >= 0:
+        for it in range(iterations):
+            c0 = float(r @ r)
+            g, H = J.T @ r, J.T @ J
+            dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
+            dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
+            zn = np.clip(z + dz, lo, hi)
+            rn = res_at(zn, lat)
+            c1 = float(rn @ rn)
+            step = zn - z
+            if step @ step > 0:
+                J = J + np.outer(rn - r - J @ step, step) / float(step @ step)
+            if c1 < c0:
+                z, r, lam, fresh, rejected = zn, rn, max(lam / 4, 1e-6), False, 0
+            else:
+                lam, rejected = lam * 8, rejected + 1
+                if not fresh:
+                    J, fresh = jacobian(z, lat, r), True
+            progress(f"  {lat * dtp * 1e3:.0f} ms, iteration {it + 1}: cost "
+                     f"{min(c0, c1):.4g}; " + ", ".join(
+                         f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
+            if (c1 < c0 and c0 - c1 < REL_TOL * c0) or rejected >= 3:
+                break
+        return z, r, J
+
+    # the fit at the coarse latency, then at its neighbours from there (the latency
+    # trades against the body's scale, so each is fitted, not just evaluated), moving
+    # while a neighbour's fit is better
+    z, r, J = lm(z, lat, jacobian(z, lat, res_at(z, lat)), max_iterations)
+    profile[lat] = float(r @ r)
+    progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {profile[lat]:.4g}")
+    fits = {lat: (z, J)}
+    for direction in (-1, 1):
+        moved = False
+        while lat + direction >= 0:
+            nl = lat + direction
+            zn, rn, Jn = lm(z, nl, J.copy(), max(4, max_iterations // 3))
+            profile[nl] = float(rn @ rn)
+            fits[nl] = (zn, Jn)
+            progress(f"latency {nl * dtp * 1e3:.0f} ms: cost {profile[nl]:.4g}")
+            if profile[nl] >= profile[lat]:
+                break
+            lat, z, J, moved = nl, zn, Jn, True
+        if moved:
+            break
+    for d in (-1, 1):    # the latency's curvature at the final robot (the profile's own
+        if lat + d >= 0 and lat + d not in fits:       # where fitted, else evaluated)
             profile[lat + d] = cost(z, lat + d)
     r = res_at(z, lat)
     # Gauss-Newton covariance from the forward-difference Jacobian at the optimum
