@@ -79,6 +79,7 @@ BURN_IN_S = 0.5
 FD_STEP = 0.03
 MAX_STEP = 0.3          # at most 30 % (0.3 deg of bias) per iteration
 REL_TOL = 2e-3          # stop when an iteration gains less than this of the cost
+VALLEY_STEPS = (0.08, 0.16, 0.32)   # along a weak direction, in log(value)
 
 
 @dataclass
@@ -212,13 +213,43 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
                 break
         return z, r, J
 
+    def valley(z: np.ndarray, lat: int, r: np.ndarray, J: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Line searches along the two least-determined directions of J^T J (the body's
+        overall scale: mass, inertia and friction together, seen only through the servos'
+        load), where the quantised replay's rough cost stalls Levenberg-Marquardt: the
+        best of steps +-VALLEY_STEPS, then a few more iterations from there if it moved."""
+        w, V = np.linalg.eigh(J.T @ J / np.maximum(1e-12, np.diag(J.T @ J)).max())
+        moved = False
+        for i in (0, 1):
+            v = V[:, i] / np.max(np.abs(V[:, i]))
+            c_best, z_best = float(r @ r), z
+            for sgn in (1, -1):
+                for h in VALLEY_STEPS:
+                    zz = np.clip(z + sgn * h * v, lo, hi)
+                    c = cost(zz, lat)
+                    if c >= c_best:
+                        break
+                    c_best, z_best = c, zz
+            if z_best is not z:
+                z, r, moved = z_best, res_at(z_best, lat), True
+                progress(f"  {lat * dtp * 1e3:.0f} ms, along a weak direction: cost "
+                         f"{float(r @ r):.4g}; " + ", ".join(
+                             f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
+        if moved:
+            z, r, J = lm(z, lat, jacobian(z, lat, r), max(4, max_iterations // 3))
+        return z, r, J
+
     # the fit at the coarse latency, then at its neighbours from there (the latency
     # trades against the body's scale, so each is fitted, not just evaluated), moving
     # while a neighbour's fit is better
     z, r, J = lm(z, lat, jacobian(z, lat, res_at(z, lat)), max_iterations)
     profile[lat] = float(r @ r)
     progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {profile[lat]:.4g}")
+    z, r, J = valley(z, lat, r, J)
+    profile[lat] = float(r @ r)
     fits = {lat: (z, J)}
+    first = lat
     for direction in (-1, 1):
         moved = False
         while lat + direction >= 0:
@@ -229,9 +260,12 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
             progress(f"latency {nl * dtp * 1e3:.0f} ms: cost {profile[nl]:.4g}")
             if profile[nl] >= profile[lat]:
                 break
-            lat, z, J, moved = nl, zn, Jn, True
+            lat, z, r, J, moved = nl, zn, rn, Jn, True
         if moved:
             break
+    if lat != first:                # the weak directions again at the latency found
+        z, r, J = valley(z, lat, r, J)
+        profile[lat] = float(r @ r)
     for d in (-1, 1):    # the latency's curvature at the final robot (the profile's own
         if lat + d >= 0 and lat + d not in fits:       # where fitted, else evaluated)
             profile[lat + d] = cost(z, lat + d)
