@@ -27,6 +27,9 @@ def run(emu_lib: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     assert r.returncode == 0, r.stderr
     out = d / "robot-id.toml"
     ident = case.identify(rec, out)
+    # the figures, for the log (tests/bench/bench_identify.py reports them too)
+    print("identify:", {n: (v, ident["sigma"][n]) for n, v in ident["values"].items()},
+          "errors:", case.rel_errors(ident["values"]), "wall s:", ident["seconds"])
     return {"rec": rec, "out": out, "ident": ident, "stderr": r.stderr}
 
 
@@ -52,6 +55,7 @@ def test_replay_with_the_identified_robot_matches_the_recording(run: dict,
     fitted = case.replay(run["rec"], "--plant-file", str(run["out"]), "--plot", str(png),
                          "--out", str(both))
     nominal = case.replay(run["rec"])
+    print("replay identified:", fitted, "robot.toml:", nominal)
     assert not fitted["fell"] and not nominal["fell"]
     assert fitted["rms_pitch_deg"] <= 0.3, fitted
     assert fitted["rms_v_cm_per_s"] <= 1.0, fitted
