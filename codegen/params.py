@@ -16,6 +16,7 @@ from typing import Any
 import casadi as ca
 from balbot.codegen.controllers import GAIN_SECTIONS
 from balbot.codegen.model import reduced_model
+from balbot.codegen.orientation import NAMES, ORIENTATIONS
 from balbot.codegen.robot import Robot
 from balbot.codegen.units import Units
 
@@ -42,6 +43,9 @@ _INT_CONSTANTS = {
     "velocity_limit_units": "WHEEL_GOAL_LIMIT",
     "knee_zero_ticks": "KNEE_ZERO_TICKS",
     "track_queue_points": "TRACK_QUEUE_POINTS",
+    # the mounting signs baked into the generated blocks (the live wheel_dir_* default)
+    "wheel_dir_left": "WHEEL_DIR_BAKED_L",
+    "wheel_dir_right": "WHEEL_DIR_BAKED_R",
 }
 
 
@@ -127,6 +131,14 @@ def firmware_config(robot: Robot, blocks: dict[str, ca.Function]) -> dict[str, A
     digest = robot.digest()
     if not re.fullmatch(r"[0-9a-f]{16}", digest):
         raise ConfigError(f"robot digest {digest!r} is not 16 hex digits")
+    for name in ("wheel_dir_left", "wheel_dir_right"):
+        if robot[name] not in (-1.0, 1.0):
+            raise ConfigError(f"{name}={robot[name]:g}: a mounting sign is +1 or -1")
+    # imu_orientation k: body axis i = sign * board axis (the signed permutation's row i)
+    orient = [{"index": k, "name": NAMES[k],
+               "axis": [next(j for j in range(3) if m[i][j]) for i in range(3)],
+               "sign": [sum(m[i]) for i in range(3)]} for k, m in enumerate(ORIENTATIONS)]
     return {"params": params, "gains": gains, "ints": ints, "floats": floats,
+            "orientations": orient,
             "robot_digest": digest, "param_count": len(params),
             "r2_over_r1_max_text": f"{r2_over_r1_max:.3f}"}

@@ -27,7 +27,7 @@ from balbot.codegen.robot import Robot
 from balbot.common.truth_layout import TRUTH
 
 __all__ = ["World", "Fault", "FaultError", "parse_fault", "fault_values", "PLACE_PITCH_MAX_DEG",
-           "FAULT_KINDS", "record_dict",
+           "FAULT_KINDS", "record_dict", "BuildError", "BUILD_ERRORS", "parse_build_error",
            "EmuConfig", "EmuRecord", "EmuStats", "TRUTH_FIELDS"]
 
 # codegen/protocol.toml [limits]: the OpenCR's CDC TX buffer drains once per 1 ms USB frame
@@ -213,6 +213,72 @@ def _fault(kind: str, vals: dict[str, float | str], robot: Robot) -> Fault:
     return Fault(kind, t, a, b, undo)
 
 
+# --- build errors (a robot put together otherwise than robot.toml says) -----------------
+class BuildError(FaultError):
+    """A --build-error specification that cannot be parsed."""
+
+
+# kind -> allowed keys with defaults; applied once, before the run (World.build_error)
+BUILD_ERRORS: dict[str, dict[str, float | str]] = {
+    "wheel-ids-swapped": {},
+    "wheel-reversed": {"side": "left"},
+    "board-rotated": {"yaw": 0.0, "roll": 0.0},
+    "knee-offset": {"side": "left", "ticks": 100.0},
+    "servo-baud": {"id": 1.0, "baud": 57600.0},
+    "servo-model": {"id": 1.0, "model": 1060.0},
+}
+# XM430 e-manual, Baud Rate (8): the index of each bit rate
+BAUD_INDEX = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5,
+              4_000_000: 6, 4_500_000: 7}
+# emu.h emu_build_kind_t
+_B_REVERSED, _B_OFFSET, _B_ORIENT = 1, 2, 3
+_CT_MODEL, _CT_ID, _CT_BAUD = 0, 7, 8
+
+
+def parse_build_error(spec: str, robot: Robot) -> tuple[str, dict[str, float | str]]:
+    """``kind[:key=value,...]``: ``wheel-ids-swapped``, ``wheel-reversed:side=left|right``,
+    ``board-rotated:yaw=90|180|270`` / ``board-rotated:roll=180``,
+    ``knee-offset:side=left|right,ticks=N``, ``servo-baud:id=N,baud=B``,
+    ``servo-model:id=N,model=M``; checked (values, sides, ids) without the library."""
+    kind, _, rest = spec.strip().partition(":")
+    if kind not in BUILD_ERRORS:
+        raise BuildError(f"unknown build error {kind!r}; known: {', '.join(BUILD_ERRORS)}")
+    defaults = BUILD_ERRORS[kind]
+    vals: dict[str, float | str] = dict(defaults)
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep or key not in defaults:
+            raise BuildError(f"{kind}: expected one of {sorted(defaults) or 'no keys'} as "
+                             f"key=value, got {item!r}")
+        if isinstance(defaults[key], str):
+            if value not in ("left", "right"):
+                raise BuildError(f"{kind}: {key} must be left or right, got {value!r}")
+            vals[key] = value
+            continue
+        try:
+            vals[key] = float(value)
+        except ValueError:
+            raise BuildError(f"{kind}: {key}={value!r} is not a number") from None
+        if not math.isfinite(float(vals[key])) or float(vals[key]) != int(float(vals[key])):
+            raise BuildError(f"{kind}: {key}={value} is not a whole number")
+    if kind == "board-rotated":
+        from balbot.codegen.orientation import rotation
+        try:
+            vals["index"] = float(rotation(int(vals["yaw"]), int(vals["roll"])))
+        except KeyError:
+            raise BuildError("board-rotated: yaw and roll are multiples of 90 in 0..270") \
+                from None
+    if kind in ("servo-baud", "servo-model"):
+        _role_of(robot, float(vals["id"]))
+    if kind == "servo-baud" and int(vals["baud"]) not in BAUD_INDEX:
+        raise BuildError(f"servo-baud: baud must be one of {sorted(BAUD_INDEX)}")
+    if kind == "servo-model" and not 0 <= int(vals["model"]) <= 0xFFFF:
+        raise BuildError("servo-model: model is a u16 (e-manual Model Number, address 0)")
+    if kind == "knee-offset" and abs(float(vals["ticks"])) > 2048:
+        raise BuildError("knee-offset: ticks within +-2048 (half a turn)")
+    return kind, vals
+
+
 #: `place` puts the body down at most lying flat on the floor (pitch +-90 deg).
 PLACE_PITCH_MAX_DEG = 90.0
 
@@ -263,6 +329,15 @@ class World:
         lib.emu_set_state.argtypes = [C.POINTER(C.c_double)]
         lib.emu_servo_present.argtypes = [C.c_int]
         lib.emu_servo_present.restype = C.c_bool
+        lib.emu_build_error.argtypes = [C.c_int, C.c_double, C.c_double]
+        lib.emu_build_error.restype = C.c_int
+        lib.emu_hold.argtypes = [C.c_int, C.c_double, C.c_uint64]
+        lib.emu_hold.restype = C.c_int
+        lib.emu_plant_param_set.argtypes = [C.c_int, C.c_double]
+        lib.emu_plant_param_set.restype = C.c_int
+        lib.emu_plant_param_get.argtypes = [C.c_int]
+        lib.emu_plant_param_get.restype = C.c_double
+        self.on_stand = False
 
         from balbot.hil.build import GROUND_PITCH_RAD
         from balbot.hil.plant import STATE, initial_state, plant_params
@@ -350,6 +425,81 @@ class World:
         xs = (C.c_double * self.nx)(*initial_state(self.plant_robot, x=x, y=y, yaw=yaw,
                                                     pitch=pitch))
         self.lib.emu_set_state(xs)
+
+    # built wrong, and the bring-up stand ---------------------------------------------------
+    def build_error(self, spec: str) -> None:
+        """Build this robot wrong (``parse_build_error``), as it was put together: the servo
+        tables' IDs, baud and model written (after the bus bridge loaded its tables), the
+        mounting in the C world."""
+        kind, v = parse_build_error(spec, self.robot)
+        side = 0 if v.get("side") == "left" else 1
+        if kind == "wheel-ids-swapped":
+            a, b = self.servo_peek(0, _CT_ID, 1), self.servo_peek(1, _CT_ID, 1)
+            self.servo_poke(0, _CT_ID, b)
+            self.servo_poke(1, _CT_ID, a)
+        elif kind == "wheel-reversed":
+            self._build(_B_REVERSED, side, 0.0)
+        elif kind == "knee-offset":
+            self._build(_B_OFFSET, 2 + side, float(v["ticks"]))
+        elif kind == "board-rotated":
+            self._build(_B_ORIENT, float(v["index"]), 0.0)
+        elif kind == "servo-baud":
+            self.servo_poke(_role_of(self.robot, float(v["id"])), _CT_BAUD,
+                            bytes([BAUD_INDEX[int(v["baud"])]]))
+        elif kind == "servo-model":
+            self.servo_poke(_role_of(self.robot, float(v["id"])), _CT_MODEL,
+                            int(v["model"]).to_bytes(2, "little"))
+
+    def _build(self, kind: int, a: float, b: float) -> None:
+        if self.lib.emu_build_error(kind, a, b) != 0:
+            raise BuildError(f"the emulator library refused build error {kind} ({a}, {b})")
+
+    def stand(self, on: bool = True) -> None:
+        """On a bring-up stand: the body held where it is, upright and still (pose and its
+        rates), the wheels off the floor (no friction: they spin freely). Off: back on the
+        floor, at rest where it was."""
+        from balbot.hil.plant import RUNTIME, STATE
+        held = ("x", "y", "yaw", "pitch", "dx", "dy", "dyaw", "dpitch")
+        self.lib.emu_hold_release()
+        mu = [RUNTIME.index(n) for n in ("ground_mu", "ground_patch_mu")]
+        if on:
+            snap = self.snapshot()
+            self.place(snap.truth[0], snap.truth[1], snap.truth[2], 0.0)
+            x = self._state()
+            for n in held:
+                self.lib.emu_hold(STATE.index(n), float(x[STATE.index(n)]), 2 ** 64 - 1)
+            # off the floor: a friction coefficient near 0 (not 0: the brush divides by it)
+            for i in mu:
+                self.lib.emu_plant_param_set(i, 1e-6)
+        else:
+            for i in mu:
+                self.lib.emu_plant_param_set(i, self.plant_p[i])
+        self.on_stand = on
+
+    def hand(self, what: str, side: str, seconds: float, rate: float = 0.0) -> None:
+        """The tester's hand on the stand: ``wheel`` turned at ``rate`` rad/s (forward +)
+        relative to the held body, or ``knee`` held at its nominal angle, for ``seconds``."""
+        from balbot.hil.plant import STATE
+        if side not in ("left", "right"):
+            raise ValueError(f"hand: side must be left or right, got {side!r}")
+        if not (math.isfinite(seconds) and 0 < seconds <= 60 and math.isfinite(rate)):
+            raise ValueError("hand: seconds in (0, 60], rate finite")
+        until = self.t_us + int(round(seconds * 1e6))
+        s = side[0]
+        if what == "wheel":
+            self.lib.emu_hold(STATE.index(f"dphi_{s}"), float(rate), until)
+        elif what == "knee":
+            self.lib.emu_hold(STATE.index(f"knee_{s}"), float(self.plant_robot["knee_nominal"]),
+                              until)
+            self.lib.emu_hold(STATE.index(f"dknee_{s}"), 0.0, until)
+        else:
+            raise ValueError(f"hand: what is wheel or knee, got {what!r}")
+
+    def _state(self) -> np.ndarray:
+        self.lib.emu_state.argtypes = [C.POINTER(C.c_double)]
+        buf = (C.c_double * self.nx)()
+        self.lib.emu_state(buf)
+        return np.array(buf[:], float)
 
     # host link ----------------------------------------------------------------------------
     def host_rx(self, data: bytes) -> int:

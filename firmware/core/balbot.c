@@ -77,6 +77,41 @@ static void set_fault(uint32_t bit, bool on) {
   else g.st.faults &= ~bit;
 }
 
+/* ---- how the robot was built ([gains.build]) ------------------------------------- */
+/* The generated blocks carry robot.toml's mounting signs and knee zero; the live values
+ * differ on a robot built otherwise, and the core converts at the servo boundary. */
+static float wheel_flip(int i) { /* +1: as the blocks assume, -1: mounted the other way */
+  const float live = P(i == 0 ? BALBOT_P_WHEEL_DIR_LEFT : BALBOT_P_WHEEL_DIR_RIGHT);
+  return live * (float)(i == 0 ? BALBOT_WHEEL_DIR_BAKED_L : BALBOT_WHEEL_DIR_BAKED_R);
+}
+static int32_t knee_ofs(int i) {
+  return (int32_t)P(i == 0 ? BALBOT_P_KNEE_ZERO_OFS_LEFT : BALBOT_P_KNEE_ZERO_OFS_RIGHT);
+}
+static int16_t neg16(int16_t v) { return v == INT16_MIN ? INT16_MAX : (int16_t)-v; }
+static void orient3(const balbot_orientation_t *o, int16_t v[3]) {
+  const int16_t b[3] = {v[0], v[1], v[2]};
+  for (int i = 0; i < 3; ++i) v[i] = o->sign[i] > 0 ? b[o->axis[i]] : neg16(b[o->axis[i]]);
+}
+
+/* The board's readings in body axes (imu_orientation; 0: as mounted, nothing done). The
+ * words are a signed permutation; the IMU library's roll and pitch are its own board's, so
+ * they go through the gravity direction they imply (at rest the accelerometer reads
+ * (-sin p, sin r cos p, cos r cos p) g, controllers.py attitude) and back. */
+static void imu_to_body(hal_imu_t *imu) {
+  const unsigned k = (unsigned)P(BALBOT_P_IMU_ORIENTATION);
+  if (k == 0u || k >= BALBOT_ORIENTATION_COUNT) return;
+  const balbot_orientation_t *o = &balbot_orientations[k];
+  orient3(o, imu->acc_raw);
+  orient3(o, imu->gyro_raw);
+  orient3(o, imu->gyro_uncal);
+  const float r = imu->rpy_deg[0] * DEG2RAD, p = imu->rpy_deg[1] * DEG2RAD;
+  const float ub[3] = {-sinf(p), sinf(r) * cosf(p), cosf(r) * cosf(p)};
+  float u[3];
+  for (int i = 0; i < 3; ++i) u[i] = (float)o->sign[i] * ub[o->axis[i]];
+  imu->rpy_deg[0] = atan2f(u[1], u[2]) / DEG2RAD;
+  imu->rpy_deg[1] = atan2f(-u[0], sqrtf(u[1] * u[1] + u[2] * u[2])) / DEG2RAD;
+}
+
 void balbot_init(void) {
   memset(&g, 0, sizeof g);
   for (unsigned i = 0; i < BALBOT_PARAM_COUNT; ++i) g.param[i] = balbot_param_defs[i].value;
@@ -88,6 +123,8 @@ void balbot_init(void) {
   g.st.last_host_us = hal_time_us();
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
+  g.st.knee_goal[0] = BALBOT_KNEE_ZERO_TICKS + knee_ofs(0);
+  g.st.knee_goal[1] = BALBOT_KNEE_ZERO_TICKS + knee_ofs(1);
   balbot_link_init();
 }
 
@@ -253,6 +290,14 @@ const char *balbot_param_refusal(uint16_t id, float value) {
   if (!(value >= d->min && value <= d->max)) return "outside [min, max]"; /* NaN too */
   if (id == BALBOT_P_CONTROLLER && value != 0.0f && value != 1.0f && value != 2.0f)
     return "controller: 0, 1 or 2";
+  const bool build = id == BALBOT_P_WHEEL_DIR_LEFT || id == BALBOT_P_WHEEL_DIR_RIGHT ||
+                     id == BALBOT_P_KNEE_ZERO_OFS_LEFT || id == BALBOT_P_KNEE_ZERO_OFS_RIGHT ||
+                     id == BALBOT_P_IMU_ORIENTATION;
+  if (build && value != floorf(value)) return "a whole number";
+  if ((id == BALBOT_P_WHEEL_DIR_LEFT || id == BALBOT_P_WHEEL_DIR_RIGHT) && value == 0.0f)
+    return "wheel_dir: +1 or -1";
+  /* changing how the robot is built while it drives would flip a wheel or the IMU */
+  if (build && g.st.mode != BALBOT_MODE_IDLE) return "mode idle only";
   /* eq. 31-33: c_theta's denominator r1*B4 + r2*B2 crosses zero at r2/r1 = -B4/B2 and the
    * sliding dynamics are unstable above it; BALBOT_R2_OVER_R1_MAX keeps a margin. */
   const float r1 = id == BALBOT_P_R1 ? value : g.param[BALBOT_P_R1];
@@ -403,6 +448,7 @@ static void control_step(uint64_t now) {
   hal_imu_t imu;
   memset(&imu, 0, sizeof imu);
   const bool imu_ok = hal_imu_read(&imu) && imu_finite(&imu);
+  if (imu_ok) imu_to_body(&imu);
   g.imu_bad = !imu_ok;
   /* gravity in board axes (x forward, z up): a still body pitched by th reads
    * (-g sin th, 0, g cos th). cIMU's Madgwick starts level after begin() and turns toward
@@ -437,19 +483,19 @@ static void control_step(uint64_t now) {
   sens[BALBOT_SENSOR_GYRO_X_RAW] = (float)imu.gyro_raw[0];
   sens[BALBOT_SENSOR_GYRO_Y_RAW] = (float)imu.gyro_raw[1];
   sens[BALBOT_SENSOR_GYRO_Z_RAW] = (float)imu.gyro_raw[2];
-  sens[BALBOT_SENSOR_WHEEL_VEL_L] = (float)g.motors.present_velocity[HAL_WHEEL_L];
-  sens[BALBOT_SENSOR_WHEEL_VEL_R] = (float)g.motors.present_velocity[HAL_WHEEL_R];
+  sens[BALBOT_SENSOR_WHEEL_VEL_L] = wheel_flip(0) * (float)g.motors.present_velocity[HAL_WHEEL_L];
+  sens[BALBOT_SENSOR_WHEEL_VEL_R] = wheel_flip(1) * (float)g.motors.present_velocity[HAL_WHEEL_R];
   for (int i = 0; i < 2; ++i) {
     /* Tick differences in integers (a float holds only 24 bits of a multi-turn count);
      * unsigned arithmetic makes the +-2^31 wrap harmless. */
     const int32_t p = g.motors.present_position[HAL_WHEEL_L + i];
     const int32_t d = (int32_t)((uint32_t)p - (uint32_t)g.ticks_prev[i]);
-    sens[BALBOT_SENSOR_WHEEL_DTICKS_L + i] = g.have_ticks ? (float)d : 0.0f;
+    sens[BALBOT_SENSOR_WHEEL_DTICKS_L + i] = g.have_ticks ? wheel_flip(i) * (float)d : 0.0f;
     g.ticks_prev[i] = p;
   }
   g.have_ticks = true;
-  sens[BALBOT_SENSOR_KNEE_TICKS_L] = (float)g.motors.present_position[HAL_KNEE_L];
-  sens[BALBOT_SENSOR_KNEE_TICKS_R] = (float)g.motors.present_position[HAL_KNEE_R];
+  sens[BALBOT_SENSOR_KNEE_TICKS_L] = (float)(g.motors.present_position[HAL_KNEE_L] - knee_ofs(0));
+  sens[BALBOT_SENSOR_KNEE_TICKS_R] = (float)(g.motors.present_position[HAL_KNEE_R] - knee_ofs(1));
   /* Filtered supply: control_step scales the speed limits so balance keeps wheel speed. */
   sens[BALBOT_SENSOR_BATTERY_V] = g.battery_filt;
   sens[BALBOT_SENSOR_ACC_X_RAW] = (float)imu.acc_raw[0];
@@ -525,8 +571,8 @@ static void control_step(uint64_t now) {
                            (float)BALBOT_WHEEL_GOAL_LIMIT);
     const float k = clampf(goal[BALBOT_GOAL_KNEE_GOAL_L + i], (float)BALBOT_KNEE_GOAL_MIN,
                            (float)BALBOT_KNEE_GOAL_MAX);
-    wheel[i] = isfinite(w) ? (int32_t)w : 0;
-    knee[i] = isfinite(k) ? (int32_t)k : st->knee_goal[i];
+    wheel[i] = isfinite(w) ? (int32_t)(wheel_flip(i) * w) : 0;
+    knee[i] = isfinite(k) ? (int32_t)k + knee_ofs(i) : st->knee_goal[i];
   }
   apply_torque(now, true, true);
   (void)hal_motors_write(wheel, knee);

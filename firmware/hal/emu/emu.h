@@ -101,6 +101,25 @@ typedef enum {
 } emu_fault_kind_t;
 int emu_fault(uint64_t t_us, int kind, double a, double b);
 
+/* Built wrong on purpose (emu_build.c), before or after boot: a: role 0..3 (or the
+ * orientation index), b: ticks. IDs, bauds and models are the servo tables' (poke). */
+typedef enum {
+  EMU_B_SERVO_REVERSED = 1, /* a: role; the servo mounted the other way round */
+  EMU_B_SERVO_OFFSET = 2,   /* a: role, b: ticks its table reads more than the plant's */
+  EMU_B_BOARD_ORIENT = 3    /* a: codegen/orientation.py index: the board mounted turned */
+} emu_build_kind_t;
+int emu_build_error(int kind, double a, double b);
+/* The tester's hands: plant state x[idx] held at value after every plant step until the
+ * clock reaches until_us (a bring-up stand holds the body, a hand turns a wheel). */
+int emu_hold(int idx, double value, uint64_t until_us);
+void emu_hold_release(void);
+/* One run-time plant parameter (emu_plant_param_names order) changed now, e.g. the floor's
+ * friction under a robot lifted onto a stand. */
+int emu_plant_param_set(int i, double value);
+double emu_plant_param_get(int i);
+/* The plant state now (nx doubles). */
+void emu_state(double *x);
+
 /* A snapshot of the world, recorded every record_every_us of simulated time. */
 typedef struct {
   uint64_t t_us;

@@ -41,12 +41,13 @@ bool hal_motors_read(hal_motors_t *out) {
   emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
   w->stats.bus_reads++;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
-    const emu_servo_t *s = &w->servo[i];
-    if (!emu_servo_hears(i)) {
+    const int j = emu_servo_for(i);
+    if (j < 0) {
       emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
       w->stats.bus_timeouts++;
       continue;
     }
+    const emu_servo_t *s = &w->servo[j];
     /* the servo latches its registers on reception, answers after its Return Delay Time */
     const int32_t vel = emu_ct_get_s32(s, CT_PRESENT_VELOCITY);
     const int32_t pos = emu_ct_get_s32(s, CT_PRESENT_POSITION);
@@ -76,8 +77,11 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   for (int i = 0; i < 2; i++) {
     p.wheel[i] = wheel_goal_velocity[i];
     p.knee[i] = knee_goal_position[i];
-    if (emu_servo_hears(i)) p.reached |= (uint8_t)(1u << i);
-    if (emu_servo_hears(2 + i)) p.reached |= (uint8_t)(1u << (2 + i));
+    for (int r = i; r < HAL_NUM_MOTORS; r += 2) {
+      const int j = emu_servo_for(r);
+      p.to[r] = (int8_t)j;
+      if (j >= 0) p.reached |= (uint8_t)(1u << r);
+    }
   }
   /* the plant sees the goals actuation_latency after the sample they came from, and never
    * before the write has crossed the bus */
@@ -101,12 +105,13 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
   sync_write_time(HAL_NUM_MOTORS, 1); /* Torque Enable (64) of all four */
   bool ok = true;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
-    emu_servo_t *s = &w->servo[i];
     const bool on = i < 2 ? wheels_on : knees_on;
-    if (!emu_servo_hears(i)) {
+    const int j = emu_servo_for(i);
+    if (j < 0) {
       ok = false;
       continue;
     }
+    emu_servo_t *s = &w->servo[j];
     /* a servo in overload shutdown refuses torque until rebooted; turning it off is immediate
      * (safety path: no actuation latency) */
     if (on && s->ct[CT_HARDWARE_ERROR]) {

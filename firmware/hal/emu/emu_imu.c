@@ -21,6 +21,13 @@ void emu_imu_update(void) {
   for (int i = 0; i < 3; i++) noise[EMU_PLANT_NWHITE_NOISE + i] = w->gyro_walk[i];
   double acc[3], gyro[3], s_next[EMU_CIMU_MAX], rpy[3], gd[3], words[6];
   emu_plant_imu_raw(w->x, w->u, w->d, noise, w->p, acc, gyro);
+  if (w->board_orient != 0) { /* the board mounted turned: the chip's axes are its own */
+    double b[3];
+    emu_board_from_body(acc, b);
+    memcpy(acc, b, sizeof b);
+    emu_board_from_body(gyro, b);
+    memcpy(gyro, b, sizeof b);
+  }
   /* the chip's DLPF, then the library: the registers it reads are the filtered words */
   emu_plant_cimu_step(w->cimu, acc, gyro, dt, w->p, s_next, rpy, gd, words);
   memcpy(w->cimu, s_next, sizeof(double) * (size_t)emu_plant_ncimu);

@@ -12,6 +12,7 @@
 #define EMU_PEND_CAP 16
 #define EMU_EVENT_CAP 64
 #define EMU_REC_CAP 4096
+#define EMU_HOLD_CAP 16
 
 /* XM430 control table addresses (e-Manual, Protocol 2.0) */
 enum {
@@ -43,6 +44,7 @@ typedef struct {
   uint64_t t_apply;
   int32_t wheel[2], knee[2];
   uint8_t reached; /* bit per role: the servo was on the bus when the write went out */
+  int8_t to[4];    /* by role: the servo that heard it (emu_servo_for) */
   bool after_rx;   /* the first write after host bytes arrived (rx_us): latency probe */
   uint64_t rx_us;
 } emu_pending_t;
@@ -95,6 +97,13 @@ typedef struct {
   uint64_t next_record_us;
   emu_stats_t stats;
   uint8_t nv[EMU_NV_SIZE]; /* EEPROM emulation (hal_nv_*), erased = 0xFF */
+  /* built wrong on purpose (emu_build.c): by servo, its turn's sign and zero offset between
+   * the plant and the control table; the board's orientation (codegen/orientation.py) */
+  double mount_sign[EMU_NUM_SERVOS], mount_ofs[EMU_NUM_SERVOS];
+  int board_orient;
+  /* the tester's hands (emu_build.c): plant states held at a value until a time */
+  struct { int idx; double value; uint64_t until_us; } hold[EMU_HOLD_CAP];
+  int n_hold;
   char nv_path[1024];      /* its file (emu_nv_file), "" = RAM only */
 } emu_world_t;
 
@@ -120,7 +129,7 @@ double emu_rng_uniform(emu_rng_t *r);
 double emu_rng_normal(emu_rng_t *r);
 /* emu_servos.c */
 void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg);
-bool emu_servo_hears(int role); /* answers the firmware's packets */
+int emu_servo_for(int role); /* the servo answering the firmware's packets for a role, -1 */
 int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
 void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
 /* emu_usb.c */
@@ -131,6 +140,9 @@ void emu_usb_step(void);    /* per plant step: the IN endpoint moves bytes to th
 void emu_imu_update(void);  /* one cIMU::update() at the plant state */
 /* emu_faults.c */
 void emu_apply_due_events(void);
+/* emu_build.c */
+void emu_apply_holds(void); /* per plant step, after it: what the hands hold */
+void emu_board_from_body(const double body[3], double board[3]); /* board_orient */
 /* emu_records.c */
 void emu_record_step(void); /* per plant step: a truth record when one is due */
 

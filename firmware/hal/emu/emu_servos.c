@@ -59,8 +59,18 @@ bool emu_servo_poke(int role, uint16_t addr, uint16_t len, const uint8_t *data) 
   return true;
 }
 
-bool emu_servo_hears(int role) {
-  const emu_servo_t *s = &emu_w.servo[role];
-  return s->present && s->ct[CT_ID] == emu_w.cfg.dxl_id[role] &&
-         s->ct[CT_BAUD_RATE] == baud_index(emu_w.cfg.dxl_baud);
+/* The firmware addresses a role by its ID at the bus baud: the servo that answers is the
+ * one on the bus with that ID and baud, wherever it is mounted (a robot built with two IDs
+ * swapped drives the other wheel). Two at one ID answer at once: their status packets
+ * collide, as on a real bus, and neither reads (-1, as none). Built right: servo `role`. */
+int emu_servo_for(int role) {
+  const uint8_t id = emu_w.cfg.dxl_id[role], baud = baud_index(emu_w.cfg.dxl_baud);
+  int found = -1;
+  for (int j = 0; j < EMU_NUM_SERVOS; j++) {
+    const emu_servo_t *s = &emu_w.servo[j];
+    if (!s->present || s->ct[CT_ID] != id || s->ct[CT_BAUD_RATE] != baud) continue;
+    if (found >= 0) return -1;
+    found = j;
+  }
+  return found;
 }

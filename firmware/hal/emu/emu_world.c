@@ -33,8 +33,11 @@ static void sample_sensors(void) {
   const double vals[EMU_NUM_SERVOS][2] = {{wv[0], wt[0]}, {wv[1], wt[1]}, {0, kt[0]}, {0, kt[1]}};
   for (int i = 0; i < EMU_NUM_SERVOS; i++) {
     emu_servo_t *s = &w->servo[i];
-    emu_ct_set_s32(s, CT_PRESENT_VELOCITY, round_s32(vals[i][0]));
-    emu_ct_set_s32(s, CT_PRESENT_POSITION, round_s32(vals[i][1]));
+    /* a servo mounted the other way round / a horn a spline off (emu_build.c; 1 and 0
+     * built right) */
+    const double sg = w->mount_sign[i], ofs = w->mount_ofs[i];
+    emu_ct_set_s32(s, CT_PRESENT_VELOCITY, round_s32(sg * vals[i][0]));
+    emu_ct_set_s32(s, CT_PRESENT_POSITION, round_s32(sg * vals[i][1] + ofs));
     emu_ct_put(s->ct, CT_PRESENT_INPUT_VOLTAGE, (uint32_t)lround(w->supply_v * 10.0), 2);
     emu_ct_put(s->ct, CT_REALTIME_TICK, (uint32_t)((w->t_x / 1000u) % 32768u), 2);
   }
@@ -64,9 +67,10 @@ static void plant_step(void) {
   while (w->pend_len > 0 && w->pend[w->pend_head].t_apply <= w->t_x) {
     const emu_pending_t *p = &w->pend[w->pend_head];
     for (int i = 0; i < 2; i++) {
-      if (p->reached & (1u << i)) emu_ct_set_s32(&w->servo[i], CT_GOAL_VELOCITY, p->wheel[i]);
+      if (p->reached & (1u << i))
+        emu_ct_set_s32(&w->servo[p->to[i]], CT_GOAL_VELOCITY, p->wheel[i]);
       if (p->reached & (1u << (2 + i)))
-        emu_ct_set_s32(&w->servo[2 + i], CT_GOAL_POSITION, p->knee[i]);
+        emu_ct_set_s32(&w->servo[p->to[2 + i]], CT_GOAL_POSITION, p->knee[i]);
     }
     w->stats.last_goal_apply_us = w->t_x;
     if (p->after_rx) {
@@ -78,8 +82,9 @@ static void plant_step(void) {
   }
   emu_apply_due_events();
   for (int i = 0; i < 2; i++) {
-    w->u[i] = (double)emu_ct_get_s32(&w->servo[i], CT_GOAL_VELOCITY);
-    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], CT_GOAL_POSITION);
+    w->u[i] = w->mount_sign[i] * (double)emu_ct_get_s32(&w->servo[i], CT_GOAL_VELOCITY);
+    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], CT_GOAL_POSITION) -
+                  w->mount_ofs[2 + i];
   }
   w->d[2] = (w->t_x < w->push_until_us) ? w->push_force : 0.0;
   w->d[3] = wheel_drive(&w->servo[HAL_WHEEL_L]);
@@ -88,6 +93,7 @@ static void plant_step(void) {
   double xn[EMU_NX_MAX];
   emu_plant_step(w->x, w->u, w->d, w->p, xn);
   memcpy(w->x, xn, sizeof(double) * (size_t)w->nx);
+  emu_apply_holds();
   lie_on_the_floor();
   w->t_x += w->cfg.plant_dt_us;
   w->stats.plant_steps++;
@@ -132,8 +138,10 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   w->rx = (emu_fifo_t){.buf = w->rx_buf, .cap = sizeof w->rx_buf};
   w->tx = (emu_fifo_t){.buf = w->tx_buf, .cap = sizeof w->tx_buf};
   w->wire = (emu_fifo_t){.buf = w->wire_buf, .cap = sizeof w->wire_buf};
-  for (int i = 0; i < EMU_NUM_SERVOS; i++)
+  for (int i = 0; i < EMU_NUM_SERVOS; i++) {
     emu_servo_reset(&w->servo[i], cfg->dxl_id[i], i < 2, cfg);
+    w->mount_sign[i] = 1.0;
+  }
   w->next_record_us = cfg->record_every_us;
   memset(w->nv, 0xFF, sizeof w->nv); /* erased */
   memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
@@ -190,8 +198,17 @@ void emu_set_state(const double *x) {
   emu_world_t *w = &emu_w;
   memcpy(w->x, x, sizeof(double) * (size_t)w->nx);
   sample_sensors();
-  /* a placed robot was carried there: its IMU followed (truth: pitch 3, roll 4) */
+  /* a placed robot was carried there: its IMU followed (truth: pitch 3, roll 4), in the
+   * board's own axes when it is mounted turned (emu_build.c) */
+  double pitch = w->truth[3], roll = w->truth[4];
+  if (w->board_orient != 0) {
+    const double up[3] = {-sin(pitch), sin(roll) * cos(pitch), cos(roll) * cos(pitch)};
+    double ub[3];
+    emu_board_from_body(up, ub);
+    roll = atan2(ub[1], ub[2]);
+    pitch = atan2(-ub[0], sqrt(ub[1] * ub[1] + ub[2] * ub[2]));
+  }
   double s_next[EMU_CIMU_MAX];
-  emu_plant_cimu_reseat(w->cimu, w->truth[3], w->truth[4], w->p, s_next);
+  emu_plant_cimu_reseat(w->cimu, pitch, roll, w->p, s_next);
   memcpy(w->cimu, s_next, sizeof(double) * (size_t)emu_plant_ncimu);
 }
