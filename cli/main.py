@@ -18,7 +18,7 @@ from balbot.host.errors import BalbotError
 COMMANDS = [
     "sim", "gen", "flash", "ports", "info", "teleop", "telemetry", "plot",
     "param", "track", "dxl", "emulate", "mode", "stop", "emulate-ctl", "serve",
-    "calibrate", "sweep", "tune", "paper", "experiment", "identify", "replay",
+    "calibrate", "bringup", "sweep", "tune", "paper", "experiment", "identify", "replay",
 ]
 
 #: The robot's port when no --port is given (before the OpenCR auto-detection).

@@ -69,6 +69,7 @@ class EmulatorOptions:
     bus_timeout_us: int = 1000
     record_every_us: int = 1000
     eeprom: Path | None = None            # the board's EEPROM as a file (None: RAM only)
+    build_errors: list[str] = field(default_factory=list)   # World.build_error specs
 
 
 class _Client:
@@ -125,6 +126,8 @@ class Emulator:
         self.server.bind(str(self.sock_path))
         self.server.listen(8)
         self.server.setblocking(False)
+        for spec in self.opts.build_errors:   # after the bridge loaded the servo tables
+            self.world.build_error(spec)
         registry.announce(self.tmpdir, port=self.host.path, dxl_port=self.dxl.path,
                           truth=str(self.sock_path))
 
@@ -380,7 +383,18 @@ class Emulator:
                 w.fault(f, now="at=" not in str(req["spec"]))
                 return {"ok": True, "t_us": w.t_us, "fault": str(f)}
             if cmd == "place":       # stand the robot up (re-arm tests), at rest
+                if w.on_stand and not req.get("stand"):
+                    w.stand(False)   # taken off the stand, onto the floor
                 w.place(*(float(req.get(k, 0.0)) for k in ("x", "y", "yaw", "pitch")))
+                if req.get("stand"):
+                    w.stand(True)
+                return {"ok": True, "t_us": w.t_us, "stand": w.on_stand}
+            if cmd == "tilt":        # on the stand: the body held at this pitch (rad)
+                w.tilt(float(req.get("pitch", 0.0)))
+                return {"ok": True, "t_us": w.t_us}
+            if cmd == "hand":        # the tester's hand on the stand (World.hand)
+                w.hand(str(req["what"]), str(req["side"]), float(req["seconds"]),
+                       float(req.get("rate", 0.0)))
                 return {"ok": True, "t_us": w.t_us}
             if cmd == "pause":
                 self.paused = True

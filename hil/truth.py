@@ -8,7 +8,8 @@ helper that starts ``balbot emulate`` in its own process and reads its banner.
         for rec in truth.records(every_us=5000, until_us=3_000_000): ...
         truth.fault("servo-missing:id=2")        # now
 
-Commands (JSON lines): truth, subscribe{every_us}, fault{spec}, place{x,y,yaw,pitch}, pause, resume,
+Commands (JSON lines): truth, subscribe{every_us}, fault{spec}, place{x,y,yaw,pitch,stand},
+tilt{pitch} (on the stand), hand{what: wheel|knee, side, seconds, rate}, pause, resume,
 run_until{t_us} (while paused; an event "reached" follows), speed{value}, stats, quit.
 """
 

@@ -454,17 +454,24 @@ class World:
         if self.lib.emu_build_error(kind, a, b) != 0:
             raise BuildError(f"the emulator library refused build error {kind} ({a}, {b})")
 
-    def stand(self, on: bool = True) -> None:
-        """On a bring-up stand: the body held where it is, upright and still (pose and its
-        rates), the wheels off the floor (no friction: they spin freely). Off: back on the
-        floor, at rest where it was."""
+    def tilt(self, pitch: float) -> None:
+        """On the stand: the tester tilts the held body to ``pitch`` (rad, forward +; the
+        IMU carried along, as `place` does) and holds it there."""
+        if not self.on_stand:
+            raise ValueError("tilt: the robot is not on the stand (place --stand)")
+        self.stand(True, pitch=pitch)
+
+    def stand(self, on: bool = True, pitch: float = 0.0) -> None:
+        """On a bring-up stand: the body held where it is, upright (or at ``pitch``) and
+        still (pose and its rates), the wheels off the floor (no friction: they spin
+        freely). Off: back on the floor, at rest where it was."""
         from balbot.hil.plant import RUNTIME, STATE
         held = ("x", "y", "yaw", "pitch", "dx", "dy", "dyaw", "dpitch")
         self.lib.emu_hold_release()
         mu = [RUNTIME.index(n) for n in ("ground_mu", "ground_patch_mu")]
         if on:
             snap = self.snapshot()
-            self.place(snap.truth[0], snap.truth[1], snap.truth[2], 0.0)
+            self.place(snap.truth[0], snap.truth[1], snap.truth[2], pitch)
             x = self._state()
             for n in held:
                 self.lib.emu_hold(STATE.index(n), float(x[STATE.index(n)]), 2 ** 64 - 1)

@@ -29,6 +29,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "imu-noise:scale=5  imu-bias:axis=pitch,value=2  imu-fail:at=1,until=2 "
                         " link-drop:p=0.01  link-garble:p=0.01  host-silence:at=4,until=6 "
                         "(times in robot seconds; repeatable)")
+    p.add_argument("--build-error", action="append", default=[], metavar="SPEC",
+                   help="build the robot wrong (as a hand-built one may be; balbot bringup "
+                        "finds it): wheel-ids-swapped  wheel-reversed:side=left|right  "
+                        "board-rotated:yaw=90|180|270  board-rotated:roll=180  "
+                        "knee-offset:side=left|right,ticks=N  servo-baud:id=N,baud=B  "
+                        "servo-model:id=N,model=M (repeatable)")
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                    help="change a robot.toml value of the simulated robot only (the firmware "
                         "keeps the nominal description, as on a real robot that differs)")
@@ -51,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from balbot.codegen.robot import RobotDescriptionError, parse_overrides
     from balbot.hil.build import BuildError
     from balbot.hil.emulator import EmulatorOptions, parse_speed, run_emulator
-    from balbot.hil.world import FaultError, parse_fault
+    from balbot.hil.world import FaultError, parse_build_error, parse_fault
 
     try:
         robot = load_robot(args)
@@ -70,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
         opts = EmulatorOptions(speed=parse_speed(args.speed), seed=args.seed,
                                faults=[parse_fault(f, robot) for f in args.fault],
                                paused=args.paused, duration_s=args.duration,
-                               eeprom=args.eeprom)
+                               eeprom=args.eeprom, build_errors=list(args.build_error))
+        for spec in args.build_error:   # checked before the library is built
+            parse_build_error(spec, robot)
         return run_emulator(robot, opts, lib=args.lib,
                             plant_robot=plant if plant_ov else None)
     except (ValueError, FaultError, RobotDescriptionError, BuildError) as exc:

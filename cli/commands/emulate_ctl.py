@@ -2,6 +2,8 @@
 side channel the firmware cannot see; `balbot emulate` prints it as `truth: PATH`).
 
   place [--x M --y M --yaw DEG --pitch DEG]   pick the robot up and put it down at rest
+  place --stand                               ... on a bring-up stand: the body held, the
+                                              wheels off the floor (they spin freely)
   reset                                       place it back at the origin, upright
   fault SPEC                                  inject a fault now (see balbot emulate --help)
   pause | resume                              stop / restart the emulator's clock
@@ -40,6 +42,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     a.add_argument("--yaw", type=finite_float, default=0.0, help="deg")
     a.add_argument("--pitch", type=_pitch_deg, default=0.0,
                    help="deg (0: upright; at most +-90, lying on the floor)")
+    a.add_argument("--stand", action="store_true",
+                   help="on a bring-up stand: body held still, wheels free (balbot bringup); "
+                        "a place without it puts the robot back on the floor")
     sub.add_parser("reset", help="place the robot at the origin, upright, at rest")
     a = sub.add_parser("fault", help="inject a fault now")
     a.add_argument("spec", help="e.g. push:force=30  servo-missing:id=2  imu-fail:until=2")
@@ -111,10 +116,12 @@ def _act(client: object, args: argparse.Namespace) -> int:
     if args.ctl in ("place", "reset"):
         pose = ((args.x, args.y, args.yaw, args.pitch) if args.ctl == "place"
                 else (0.0, 0.0, 0.0, 0.0))
+        stand = args.ctl == "place" and args.stand
         r = req("place", x=pose[0], y=pose[1], yaw=math.radians(pose[2]),
-                pitch=math.radians(pose[3]))
+                pitch=math.radians(pose[3]), stand=stand)
         print(f"placed at x {pose[0]:g} m, y {pose[1]:g} m, yaw {pose[2]:g} deg, pitch "
-              f"{pose[3]:g} deg (robot time {r['t_us'] / 1e6:.3f} s)")
+              f"{pose[3]:g} deg{' on the stand (wheels off the floor)' if stand else ''} "
+              f"(robot time {r['t_us'] / 1e6:.3f} s)")
     elif args.ctl == "fault":
         r = req("fault", spec=args.spec)
         print(f"fault {r.get('fault', args.spec)} injected at robot time "
