@@ -36,8 +36,9 @@ class Param:
 
     @property
     def tunable(self) -> bool:
-        """Gains (``[gains.*]``) and safety limits are live-tunable on the robot."""
-        return self.section.startswith("gains.") or self.section in ("safety",) or (
+        """Gains (``[gains.*]``), safety limits and how the robot was built (``[build]``)
+        are live-tunable on the robot."""
+        return self.section.startswith("gains.") or self.section in ("safety", "build") or (
             self.name == "telemetry_rate_hz"
         )
 

@@ -126,8 +126,6 @@ class Emulator:
         self.server.bind(str(self.sock_path))
         self.server.listen(8)
         self.server.setblocking(False)
-        for spec in self.opts.build_errors:   # after the bridge loaded the servo tables
-            self.world.build_error(spec)
         registry.announce(self.tmpdir, port=self.host.path, dxl_port=self.dxl.path,
                           truth=str(self.sock_path))
 
@@ -176,6 +174,10 @@ class Emulator:
             self.world.servo_poke(role, 0, bytes(s.table))
             s.on_write = self._servo_written
         self.bus = DxlBus(self.servos, fd=self.dxl.master if self.dxl else None)
+        # built wrong from the start: after the bridge loaded the servo tables, before the
+        # power-on (cIMU calibrates the gyro in the board's own axes)
+        for spec in self.opts.build_errors:
+            self.world.build_error(spec)
         self.world.boot()
 
     def _servo_written(self, servo: Any, addr: int, length: int) -> None:

@@ -77,7 +77,7 @@ static void set_fault(uint32_t bit, bool on) {
   else g.st.faults &= ~bit;
 }
 
-/* ---- how the robot was built ([gains.build]) ------------------------------------- */
+/* ---- how the robot was built ([build]) ------------------------------------------- */
 /* The generated blocks carry robot.toml's mounting signs and knee zero; the live values
  * differ on a robot built otherwise, and the core converts at the servo boundary. */
 static float wheel_flip(int i) { /* +1: as the blocks assume, -1: mounted the other way */

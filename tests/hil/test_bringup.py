@@ -1,0 +1,139 @@
+"""`balbot bringup` against emulated robots built wrong on purpose (`--build-error`, issue 20):
+each error is found, what can be fixed is fixed (live parameters committed, servo IDs and
+bauds rewritten on the bus), and afterwards the robot balances and tracks the paper's circle
+to a true error below 1 cm; a foreign servo is named and bringup fails; a robot built right
+passes untouched (exit 0)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+from typing import Any
+
+import pytest
+from balbot.codegen.orientation import ORIENTATIONS, index_of
+from balbot.codegen.robot import load
+from balbot.hil.truth import TruthClient
+from balbot.host.bringup import bringup
+from balbot.host.link import Robot
+
+from tests.hil.harness import Session
+
+pytestmark = pytest.mark.slow
+ROBOT = load()
+LOOKAHEAD_S = 0.6
+
+
+def _circle(s: Session) -> dict[str, Any]:
+    # as tests/hil/test_calibrate.py: lockstep on track's own progress
+    r = s.host_process([sys.executable, "-m", "balbot.cli.main", "track", "--port", s.emu.port,
+                        "--truth", s.emu.truth_path, "--trajectory", "circle", "--duration",
+                        "30", "--rate", "20", "--lookahead", str(LOOKAHEAD_S)],
+                       lookahead_s=LOOKAHEAD_S, wall_timeout=900)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def _bringup(s: Session) -> tuple[Any, list[str]]:
+    """host.bringup in a thread of this process (the SDK's latency timer raised by the
+    dxl_latency fixture: its timeouts are wall clock), the emulator in lockstep with it;
+    the emulator's hands on their own truth connection."""
+    from balbot.cli.commands.bringup import _Emulator
+
+    lines: list[str] = []
+    box: dict[str, Any] = {}
+
+    def target() -> None:
+        try:
+            with Robot.connect(s.emu.port, timeout=5.0) as robot, \
+                    TruthClient(s.emu.truth_path) as truth:
+                box["rep"] = bringup(robot, _Emulator(truth), nominal=ROBOT,
+                                     dxl_port=s.emu.dxl_port, yes=True, log=lines.append,
+                                     timeout=5.0)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread
+            box["error"] = exc
+
+    th = threading.Thread(target=target, daemon=True)
+    th.start()
+    s.lockstep(lambda: not th.is_alive(), margin_s=None, wall_timeout=600, what="bringup")
+    th.join(5.0)
+    if "error" in box:
+        raise box["error"]
+    return box["rep"], lines
+
+
+def _params(s: Session, *names: str) -> dict[str, float]:
+    robot = s.connect()
+    out = {n: s.call(robot.param_get, n, timeout=5.0).value for n in names}
+    robot.close()
+    s.robot = None
+    return out
+
+
+# each build error, what bringup must find (a word of the finding) and the live parameters
+# it must leave, from the error alone: a reversed left wheel's sign is -(+1) (robot.toml
+# wheel_dir_left = 1); the board turned by yaw about z: body x is board -y at 90 deg
+# (hand: the board's x points left, along body y, so body x = -board y)
+CASES = [
+    ("wheel-reversed:side=left", "left wheel mounted the other way",
+     {"wheel_dir_left": -1.0, "wheel_dir_right": -1.0}),
+    ("wheel-reversed:side=right", "right wheel mounted the other way",
+     {"wheel_dir_left": 1.0, "wheel_dir_right": 1.0}),
+    ("wheel-ids-swapped", "wheel IDs swapped", {"wheel_dir_left": 1.0, "wheel_dir_right": -1.0}),
+    ("board-rotated:yaw=90", "board mounted turned",
+     {"imu_orientation": float(index_of(((0, -1, 0), (1, 0, 0), (0, 0, 1))))}),
+    ("board-rotated:yaw=180", "board mounted turned",
+     {"imu_orientation": float(index_of(((-1, 0, 0), (0, -1, 0), (0, 0, 1))))}),
+    ("board-rotated:yaw=270", "board mounted turned",
+     {"imu_orientation": float(index_of(((0, 1, 0), (-1, 0, 0), (0, 0, 1))))}),
+    ("board-rotated:roll=180", "board mounted turned",     # upside down: y and z flip
+     {"imu_orientation": float(index_of(((1, 0, 0), (0, -1, 0), (0, 0, -1))))}),
+    ("knee-offset:side=right,ticks=120", "right knee zero +120",
+     {"knee_zero_ofs_right": 120.0, "knee_zero_ofs_left": 0.0}),
+    ("servo-baud:id=3,baud=57600", "at 57600 bit/s", {}),
+]
+
+
+@pytest.mark.timeout(2400)
+@pytest.mark.parametrize("spec,finding,params", CASES, ids=[c[0] for c in CASES])
+def test_bringup_finds_and_fixes_then_the_circle_is_tracked(session, dxl_latency, spec: str,
+                                                           finding: str,
+                                                           params: dict[str, float]) -> None:
+    assert len(ORIENTATIONS) == 24
+    s = session(seed=1, extra=["--build-error", spec])
+    rep, lines = _bringup(s)
+    assert rep.ok, (rep.unfixable, lines)
+    assert any(finding in f for f in rep.found), (rep.found, lines)
+    assert rep.changed, lines
+    if params:
+        assert rep.committed
+        assert _params(s, *params) == params
+    after = _circle(s)
+    print(f"{spec}: found {rep.found}; changed {rep.changed}; circle true error "
+          f"{1000 * after['final_position_error_m']:.2f} mm, max pitch "
+          f"{after['max_pitch_deg']:.2f} deg")
+    assert not after["fell"]
+    assert after["final_position_error_m"] < 0.01, after
+
+
+@pytest.mark.timeout(1200)
+def test_a_foreign_servo_is_named_and_bringup_fails(session, dxl_latency) -> None:
+    # XL430-W250 is model 1060 (e-manual); the robot's servos are XM430-W350 (1020)
+    s = session(seed=1, extra=["--build-error", "servo-model:id=2,model=1060"])
+    rep, lines = _bringup(s)
+    assert not rep.ok
+    assert any("ID 2" in u and "XL430-W250" in u for u in rep.unfixable), rep.unfixable
+
+
+@pytest.mark.timeout(1200)
+def test_a_robot_built_right_passes_untouched(session) -> None:
+    s = session(seed=1)
+    r = s.host_process([sys.executable, "-m", "balbot.cli.main", "bringup", "--port",
+                        s.emu.port, "--truth", s.emu.truth_path, "--yes"], margin_s=None,
+                       wall_timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert "found: nothing" in r.stdout and "changed: nothing" in r.stdout, r.stdout
+    # a step line per step, each saying what it does
+    assert [ln.split("]")[0] for ln in r.stderr.splitlines() if ln.startswith("[")] == \
+        [f"[{i}/5" for i in range(1, 6)], r.stderr
