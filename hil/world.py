@@ -269,7 +269,10 @@ def parse_build_error(spec: str, robot: Robot) -> tuple[str, dict[str, float | s
             raise BuildError("board-rotated: yaw and roll are multiples of 90 in 0..270") \
                 from None
     if kind in ("servo-baud", "servo-model"):
-        _role_of(robot, float(vals["id"]))
+        try:
+            _role_of(robot, float(vals["id"]))
+        except FaultError as exc:
+            raise BuildError(f"{kind}: {exc}") from None
     if kind == "servo-baud" and int(vals["baud"]) not in BAUD_INDEX:
         raise BuildError(f"servo-baud: baud must be one of {sorted(BAUD_INDEX)}")
     if kind == "servo-model" and not 0 <= int(vals["model"]) <= 0xFFFF:
@@ -441,6 +444,15 @@ class World:
             self._build(_B_REVERSED, side, 0.0)
         elif kind == "knee-offset":
             self._build(_B_OFFSET, 2 + side, float(v["ticks"]))
+            # assembled so: the servo holding its zero holds the knee `ticks` off nominal
+            # from power-on (not swinging there during cIMU's calibration)
+            from balbot.codegen.units import Units
+            from balbot.hil.plant import STATE
+            x = self._state()
+            zero = self.plant_robot["knee_zero_ticks"]
+            x[STATE.index(f"knee_{v['side'][0]}")] = Units(self.plant_robot).knee_angle(
+                zero - float(v["ticks"]))
+            self.lib.emu_set_state((C.c_double * self.nx)(*x))
         elif kind == "board-rotated":
             self._build(_B_ORIENT, float(v["index"]), 0.0)
         elif kind == "servo-baud":

@@ -122,9 +122,7 @@ void balbot_init(void) {
   g.st.knee_goal[0] = g.st.knee_goal[1] = BALBOT_KNEE_ZERO_TICKS;
   g.st.last_host_us = hal_time_us();
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
-  g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
-  g.st.knee_goal[0] = BALBOT_KNEE_ZERO_TICKS + knee_ofs(0);
-  g.st.knee_goal[1] = BALBOT_KNEE_ZERO_TICKS + knee_ofs(1);
+  g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER); /* (knee goals: moved with the offsets) */
   balbot_link_init();
 }
 
@@ -312,6 +310,12 @@ bool balbot_param_set(uint16_t id, float value) {
   balbot_param_store_touch();
   if (id == BALBOT_P_CONTROLLER)
     return balbot_set_controller((balbot_controller_t)(int)value);
+  if (id == BALBOT_P_KNEE_ZERO_OFS_LEFT || id == BALBOT_P_KNEE_ZERO_OFS_RIGHT) {
+    /* the goal held in idle keeps its knee angle: the servo's zero moved, not the knee
+     * (else the first armed step would swing the knee by the whole offset) */
+    const int i = id == BALBOT_P_KNEE_ZERO_OFS_LEFT ? 0 : 1;
+    g.st.knee_goal[i] += (int32_t)value - knee_ofs(i);
+  }
   g.param[id] = value;
   return true;
 }

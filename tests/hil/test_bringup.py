@@ -106,8 +106,8 @@ def test_bringup_finds_and_fixes_then_the_circle_is_tracked(session, dxl_latency
     assert rep.ok, (rep.unfixable, lines)
     assert any(finding in f for f in rep.found), (rep.found, lines)
     assert rep.changed, lines
+    assert rep.committed == bool(rep.params)      # what was set is stored
     if params:
-        assert rep.committed
         assert _params(s, *params) == params
     after = _circle(s)
     print(f"{spec}: found {rep.found}; changed {rep.changed}; circle true error "

@@ -27,15 +27,15 @@ class ParamDef(C.Structure):  # balbot_config.h: { const char *name; float value
 
 
 def _toml_tunables() -> dict[str, dict[str, float]]:
-    """[gains.*], [safety] and telemetry_rate_hz (docs/design.md: the live-tunable ones), in
-    file order (the firmware's param ids)."""
+    """[gains.*], [safety], [build] and telemetry_rate_hz (docs/design.md: the live-tunable
+    ones), in file order (the firmware's param ids)."""
     doc = tomllib.loads((PACKAGE_ROOT / "codegen" / "robot.toml").read_text())
     out: dict[str, dict[str, float]] = {}
     for sec, entries in doc.items():          # tomllib keeps the file's order
         if sec == "gains":
             for sub in entries.values():
                 out.update(sub)
-        elif sec == "safety":
+        elif sec in ("safety", "build"):
             out.update(entries)
         elif "telemetry_rate_hz" in entries:
             out["telemetry_rate_hz"] = entries["telemetry_rate_hz"]
@@ -115,3 +115,17 @@ def _defaults(fw: C.CDLL, table: dict[str, int], name: str) -> None:
     for _ in range(2):
         ok = [fw.balbot_param_set(table[o], _f32(TOML[o]["value"])) for o in ("r1", "r2", name)]
     assert all(ok)
+
+
+@pytest.mark.parametrize("name,value,why", [
+    ("wheel_dir_left", 0.0, b"wheel_dir: +1 or -1"),       # a sign: +1 or -1, never 0
+    ("wheel_dir_right", 0.5, b"a whole number"),
+    ("imu_orientation", 2.5, b"a whole number"),          # an index of the 24
+    ("knee_zero_ofs_left", 10.25, b"a whole number"),     # servo ticks
+])
+def test_build_parameters_take_only_what_a_build_can_be(fw, name: str, value: float,
+                                                        why: bytes) -> None:
+    table = _table(fw)
+    assert fw.balbot_param_refusal(table[name], _f32(value)) == why
+    assert not fw.balbot_param_set(table[name], _f32(value))
+    assert _get(fw, table[name]) == _f32(TOML[name]["value"])
