@@ -16,6 +16,7 @@ from balbot.codegen.orientation import ORIENTATIONS, index_of
 from balbot.codegen.robot import load
 from balbot.hil.truth import TruthClient
 from balbot.host.bringup import bringup
+from balbot.host.errors import ParamError
 from balbot.host.link import Robot
 
 from tests.hil.harness import Session
@@ -137,3 +138,17 @@ def test_a_robot_built_right_passes_untouched(session) -> None:
     # a step line per step, each saying what it does
     assert [ln.split("]")[0] for ln in r.stderr.splitlines() if ln.startswith("[")] == \
         [f"[{i}/5" for i in range(1, 6)], r.stderr
+
+
+@pytest.mark.timeout(600)
+def test_how_the_robot_is_built_changes_only_in_mode_idle(session) -> None:
+    # a wheel's sign flipped while balancing would be positive feedback at once
+    s = session(seed=1)
+    robot = s.connect()
+    s.call(robot.set_mode, "balance", timeout=5.0)
+    for name, value in (("wheel_dir_left", -1.0), ("imu_orientation", 10.0),
+                        ("knee_zero_ofs_left", 50.0)):
+        with pytest.raises(ParamError, match="mode idle only"):
+            s.call(robot.param_set, name, value, timeout=5.0)
+    s.call(robot.set_mode, "idle", timeout=5.0)
+    assert s.call(robot.param_set, "wheel_dir_left", -1.0, timeout=5.0).value == -1.0
