@@ -105,3 +105,44 @@ def test_bad_build_error_specs_are_refused_before_the_library(spec: str) -> None
     from balbot.codegen.robot import load
     with pytest.raises(BuildError):
         parse_build_error(spec, load())
+
+
+def _cli(*argv: str) -> "subprocess.CompletedProcess[str]":
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-m", "balbot.cli.main", *argv], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_emulate_refuses_a_bad_build_error_in_one_line() -> None:
+    r = _cli("emulate", "--build-error", "board-rotated:yaw=45")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "board-rotated" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_bringup_refuses_a_missing_truth_socket(tmp_path: Path) -> None:
+    r = _cli("bringup", "--port", "/dev/null", "--truth", str(tmp_path / "none.sock"))
+    assert r.returncode != 0
+    assert "Traceback" not in r.stderr and "truth socket" in r.stderr
+
+
+def test_emulate_ctl_puts_the_robot_on_the_stand_and_back(session) -> None:
+    s = session(seed=1)
+    s.step(2.0)
+    r = _cli("emulate-ctl", "--truth", s.emu.truth_path, "place", "--stand")
+    assert r.returncode == 0 and "on the stand" in r.stdout, r.stderr
+    s.truth.request("hand", what="wheel", side="right", seconds=0.5, rate=2.0)
+    p0 = s.truth.snapshot()["present_position"][1]
+    s.step(0.5)
+    snap = s.truth.snapshot()
+    # 2 rad/s for 0.5 s: 1 rad of the right wheel, 651.9 ticks on a servo mounted mirrored
+    # (robot.toml wheel_dir_right = -1: forward is its negative turn); the body stayed
+    assert snap["present_position"][1] - p0 == pytest.approx(-TICKS_PER_RAD, abs=15)
+    s.step(0.5)       # let go: the free wheel coasts on (no floor to stop it)
+    assert s.truth.snapshot()["present_position"][1] - p0 < -TICKS_PER_RAD - 50
+    assert (snap["x"], snap["y"], snap["pitch"]) == (0.0, 0.0, 0.0)
+    r = _cli("emulate-ctl", "--truth", s.emu.truth_path, "place", "--pitch", "5")
+    assert r.returncode == 0 and "stand" not in r.stdout, r.stdout
+    s.step(1.0)
+    # on the floor again, idle, 5 deg forward: nothing holds it, it tips on (0.087 rad)
+    assert s.truth.snapshot()["pitch"] > 0.2
