@@ -7,6 +7,8 @@ the geometry of a turned board worked by hand."""
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
 
@@ -107,9 +109,7 @@ def test_bad_build_error_specs_are_refused_before_the_library(spec: str) -> None
         parse_build_error(spec, load())
 
 
-def _cli(*argv: str) -> "subprocess.CompletedProcess[str]":
-    import subprocess
-    import sys
+def _cli(*argv: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "balbot.cli.main", *argv], capture_output=True,
                           text=True, timeout=300)
 
