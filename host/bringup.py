@@ -32,7 +32,7 @@ from balbot.codegen.orientation import NAMES, index_of
 
 __all__ = ["bringup", "Report", "Hands", "classify_wheel", "knee_offset",
            "orientation_from_tilts", "gravity_from_rpy", "WheelResult", "MOVED_M",
-           "KNEE_TOL_TICKS", "BATTERY_TOL_V", "XM430_W350"]
+           "KNEE_TOL_TICKS", "BATTERY_TOL_V", "XM430_W350", "TILT_MIN"]
 
 #: a wheel turned by hand counts as moved past this much travel (m at the tyre): a quarter
 #: turn asked for is 0.16 m on a 0.1 m wheel; the other wheel's encoder noise is ticks
@@ -43,6 +43,9 @@ KNEE_TOL_TICKS = 4
 #: the board's battery reading against the servos' Present Input Voltage (0.1 V LSB):
 #: beyond this something sits between them (a connector, a wrong divider)
 BATTERY_TOL_V = 0.5
+#: a tilt counts from 10 deg (the change of the unit up vector, sin 10 deg): sensor noise and
+#: a robot not tilted at all stay far below, so they cannot pass for an orientation
+TILT_MIN = math.sin(math.radians(10))
 XM430_W350 = 1020  # e-manual Model Number (address 0)
 # the Operating Mode each role needs (e-manual, address 11): 1 velocity, 3 position
 _ROLE_KEYS = (("wheel_id_left", "left wheel", 1), ("wheel_id_right", "right wheel", 1),
@@ -124,11 +127,14 @@ def gravity_from_rpy(roll: float, pitch: float) -> tuple[float, float, float]:
             math.cos(roll) * math.cos(pitch))
 
 
-def _axis(v: Sequence[float], what: str) -> tuple[int, int]:
-    """The signed board axis nearest v; refused when v is not within 35 deg of one."""
+def _axis(v: Sequence[float], what: str, least: float = 1e-6) -> tuple[int, int]:
+    """The signed board axis nearest v; refused when v is shorter than ``least`` or not
+    within 35 deg of one."""
     n = math.sqrt(sum(c * c for c in v))
-    if n < 1e-6:
-        raise ValueError(f"{what}: no reading (zero vector)")
+    if n < least:
+        raise ValueError(f"{what}: the reading barely changed (tilt it by about 30 deg and "
+                         "hold it there)" if least > 1e-6 else f"{what}: no reading (zero "
+                         "vector)")
     j = max(range(3), key=lambda i: abs(v[i]))
     if abs(v[j]) / n < math.cos(math.radians(35)):
         raise ValueError(f"{what}: the reading {tuple(round(c / n, 2) for c in v)} is not "
@@ -145,7 +151,7 @@ def orientation_from_tilts(up: Sequence[float], forward: Sequence[float],
     agree. Returns the ORIENTATIONS index (v_body = R v_board)."""
     zj, zs = _axis(up, "upright")
     d = [forward[i] - up[i] * sum(forward[k] * up[k] for k in range(3)) for i in range(3)]
-    xj, xs = _axis([-c for c in d], "tilted forward")
+    xj, xs = _axis([-c for c in d], "tilted forward", TILT_MIN)
     if xj == zj:
         raise ValueError("tilted forward: the reading moved along the up axis only")
     z = [0, 0, 0]
@@ -155,7 +161,7 @@ def orientation_from_tilts(up: Sequence[float], forward: Sequence[float],
     y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]]
     if left is not None:
         dl = [left[i] - up[i] * sum(left[k] * up[k] for k in range(3)) for i in range(3)]
-        yj, ys = _axis([-c for c in dl], "tilted left")
+        yj, ys = _axis([-c for c in dl], "tilted left", TILT_MIN)
         if y[yj] != ys:
             raise ValueError("tilted left: the board's reading disagrees with the forward "
                              "tilt (tilted right, or backward before?)")

@@ -116,7 +116,13 @@ def test_every_orientation_is_found_from_its_tilts() -> None:
 
 
 def test_a_tilt_too_small_or_on_a_slant_is_refused() -> None:
-    with pytest.raises(ValueError, match="tilted forward: no reading"):
+    with pytest.raises(ValueError, match="tilted forward: the reading barely changed"):
         orientation_from_tilts((0, 0, 1), (0, 0, 1))
+    # not tilted at all, only noise: 0.2 deg of wobble is no orientation (10 deg needed)
+    wobble = math.radians(0.2)
+    with pytest.raises(ValueError, match="barely changed"):
+        orientation_from_tilts((0, 0, 1), (math.sin(wobble), 0, math.cos(wobble)))
+    with pytest.raises(ValueError, match="tilted left: the reading barely changed"):
+        orientation_from_tilts((0, 0, 1), (-0.5, 0, math.sqrt(3) / 2), (0, 0, 1))
     with pytest.raises(ValueError, match="not along one of the board's axes"):
         orientation_from_tilts((0, 0, 1), (-0.3, 0.3, 0.9))     # 45 deg between x and y
