@@ -7,6 +7,7 @@ passes untouched (exit 0)."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import threading
 from typing import Any
@@ -108,6 +109,12 @@ def test_bringup_finds_and_fixes_then_the_circle_is_tracked(session, dxl_latency
     assert any(finding in f for f in rep.found), (rep.found, lines)
     assert rep.changed, lines
     assert rep.committed == bool(rep.params)      # what was set is stored
+    # back on the floor, idle: the knees hold what the (fixed) zero says is nominal, so the
+    # body stands level (a knee 120 ticks = 10.5 deg off changes its leg, 2 x 0.1 m x
+    # sin(knee / 2) at 90 deg, by 0.1 x cos 45 deg x 0.184 rad = 13 mm: 3.7 deg of roll over
+    # the 0.2 m track)
+    s.step(1.0)
+    assert abs(s.truth.snapshot()["roll"]) < math.radians(0.5)
     if params:
         assert _params(s, *params) == params
     after = _circle(s)
