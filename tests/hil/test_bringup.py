@@ -159,3 +159,23 @@ def test_how_the_robot_is_built_changes_only_in_mode_idle(session) -> None:
             s.call(robot.param_set, name, value, timeout=5.0)
     s.call(robot.set_mode, "idle", timeout=5.0)
     assert s.call(robot.param_set, "wheel_dir_left", -1.0, timeout=5.0).value == -1.0
+
+
+@pytest.mark.timeout(2400)
+def test_five_build_errors_at_once(session, dxl_latency) -> None:
+    # the left wheel's servo (mounted the other way) with the right's ID, the board turned
+    # 270 deg, a knee off, a servo at another baud: found in one pass, all fixed
+    errors = ["wheel-ids-swapped", "wheel-reversed:side=left", "board-rotated:yaw=270",
+              "knee-offset:side=left,ticks=-80", "servo-baud:id=4,baud=115200"]
+    s = session(seed=1, extra=[a for e in errors for a in ("--build-error", e)])
+    rep, lines = _bringup(s)
+    assert rep.ok, (rep.unfixable, lines)
+    assert len(rep.found) == 5, rep.found
+    # body x = board +y, y = board -x at 270 deg (hand: board x points right, -body y)
+    assert _params(s, "wheel_dir_left", "imu_orientation", "knee_zero_ofs_left") == {
+        "wheel_dir_left": -1.0, "knee_zero_ofs_left": -80.0,
+        "imu_orientation": float(index_of(((0, 1, 0), (-1, 0, 0), (0, 0, 1))))}
+    after = _circle(s)
+    print(f"five build errors: circle true error {1000 * after['final_position_error_m']:.2f} "
+          "mm")
+    assert not after["fell"] and after["final_position_error_m"] < 0.01, after
