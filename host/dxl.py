@@ -114,6 +114,17 @@ def parse_ids(text: str) -> list[int]:
     return ids
 
 
+def set_latency_timer(ms: int) -> None:
+    """dynamixel-sdk waits 2 x LATENCY_TIMER + 2 ms (wall clock) for a status packet, with
+    LATENCY_TIMER 16 for a USB adapter's default; a slower adapter (or a loaded emulator)
+    needs more. The SDK reads its module global for every port it opens."""
+    import dynamixel_sdk.port_handler as ph
+
+    if not 1 <= ms <= 1000:
+        raise BaudError(f"latency timer {ms} ms: 1 to 1000")
+    ph.LATENCY_TIMER = int(ms)
+
+
 class _PortHandler(PortHandler):
     """PortHandler that locks the port (pyserial ``exclusive``), so a second program
     on the same port is reported as busy instead of garbling both sessions."""

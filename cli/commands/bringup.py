@@ -33,6 +33,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--dxl-port", default=None, metavar="PORT",
                    help="the Dynamixel bus (U2D2, or the OpenCR's bridge); without it the "
                         "bus step is skipped (with --truth: the emulator's)")
+    p.add_argument("--dxl-latency-ms", type=int, default=None, metavar="MS",
+                   help="the Dynamixel adapter's latency timer (dynamixel-sdk default 16; "
+                        "raise it for a slow adapter)")
     p.add_argument("--yes", action="store_true",
                    help="agree to every fix on the servo bus without asking")
     p.add_argument("--truth", metavar="SOCKET",
@@ -119,6 +122,9 @@ def run(args: argparse.Namespace) -> int:
     def ask(question: str) -> bool:
         return input(f"      {question} [y/N] ").strip().lower() in ("y", "yes")
 
+    if args.dxl_latency_ms is not None:
+        from balbot.host.dxl import set_latency_timer
+        set_latency_timer(args.dxl_latency_ms)
     truth = open_truth(args.truth) if args.truth else None
     dxl_port = args.dxl_port
     if dxl_port is None and args.truth:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
 import sys
 import threading
 from typing import Any
@@ -97,28 +98,43 @@ CASES = [
 ]
 
 
+def _bringup_cli(s: Session) -> subprocess.CompletedProcess[str]:
+    """`balbot bringup --truth SOCKET --yes` in its own process, in lockstep with what it has
+    read (it listens between its steps without sending, as calibrate: margin_s=None); the
+    SDK's latency timer raised (its timeouts are wall clock, dxl_latency's reason)."""
+    return s.host_process([sys.executable, "-m", "balbot.cli.main", "bringup", "--port",
+                           s.emu.port, "--truth", s.emu.truth_path, "--yes",
+                           "--dxl-latency-ms", "100"], margin_s=None, wall_timeout=600)
+
+
+def _line(out: str, key: str) -> str:
+    return next(ln for ln in out.splitlines() if ln.startswith(key + ": "))[len(key) + 2:]
+
+
 @pytest.mark.timeout(2400)
 @pytest.mark.parametrize("spec,finding,params", CASES, ids=[c[0] for c in CASES])
-def test_bringup_finds_and_fixes_then_the_circle_is_tracked(session, dxl_latency, spec: str,
-                                                           finding: str,
+def test_bringup_finds_and_fixes_then_the_circle_is_tracked(session, spec: str, finding: str,
                                                            params: dict[str, float]) -> None:
     assert len(ORIENTATIONS) == 24
     s = session(seed=1, extra=["--build-error", spec])
-    rep, lines = _bringup(s)
-    assert rep.ok, (rep.unfixable, lines)
-    assert any(finding in f for f in rep.found), (rep.found, lines)
-    assert rep.changed, lines
-    assert rep.committed == bool(rep.params)      # what was set is stored
+    r = _bringup_cli(s)
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    found, changed = _line(r.stdout, "found"), _line(r.stdout, "changed")
+    assert finding in found, r.stdout
+    assert changed != "nothing", r.stdout
+    # what was set is stored (param commit), and what is on the robot now
+    assert ("live parameters committed" in r.stdout) == (
+        any(v != ROBOT[k] for k, v in params.items())), r.stdout
+    if params:
+        assert _params(s, *params) == params
     # back on the floor, idle: the knees hold what the (fixed) zero says is nominal, so the
     # body stands level (a knee 120 ticks = 10.5 deg off changes its leg, 2 x 0.1 m x
     # sin(knee / 2) at 90 deg, by 0.1 x cos 45 deg x 0.184 rad = 13 mm: 3.7 deg of roll over
     # the 0.2 m track)
     s.step(1.0)
     assert abs(s.truth.snapshot()["roll"]) < math.radians(0.5)
-    if params:
-        assert _params(s, *params) == params
     after = _circle(s)
-    print(f"{spec}: found {rep.found}; changed {rep.changed}; circle true error "
+    print(f"{spec}: found {found}; changed {changed}; circle true error "
           f"{1000 * after['final_position_error_m']:.2f} mm, max pitch "
           f"{after['max_pitch_deg']:.2f} deg")
     assert not after["fell"]
