@@ -505,7 +505,8 @@ MUTATIONS: list[Mutation] = [
              "issue 20: a knee zero set in idle must not swing the knee at the next arming"),
     Mutation("emu-servo-by-role-not-id", "firmware/hal/emu/emu_servos.c",
              "if (!s->present || s->ct[CT_ID] != id || s->ct[CT_BAUD_RATE] != baud) continue;",
-             "if (!s->present || j != role || s->ct[CT_BAUD_RATE] != baud) continue;",
+             "(void)id; /* still compiles */\n"
+             "    if (!s->present || j != role || s->ct[CT_BAUD_RATE] != baud) continue;",
              (f"{BRINGUP}[wheel-ids-swapped]",),
              "issue 20: the firmware addresses servos by ID; swapped IDs drive the other wheel"),
 ]
