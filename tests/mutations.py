@@ -447,6 +447,12 @@ MUTATIONS: list[Mutation] = [
              "((1.0 - keep) * ks1 * sat_b + d_b) / den",
              ("tests/controllers/test_fbfn.py",),
              "issue 18: the estimate must cancel the uncertainty, not add to it"),
+    Mutation("fbfn-weights-kept-on-rearm", "codegen/controllers.py",
+             "w_fb = ca.if_else(reset > 0.5, 0, ca.vertcat(*(X[n] for n in FBFN_WEIGHTS)))",
+             "w_fb = ca.vertcat(*(X[n] for n in FBFN_WEIGHTS))",
+             ("tests/controllers/test_fbfn.py::test_weights_restart_from_zero_on_every_arming",),
+             "issue 18: the weights are firmware state that restarts from 0 on every arming; "
+             "kept, a robot re-armed after a fall would start with what it learnt while falling"),
     Mutation("experiment-no-zero-on-exit", "host/experiment.py",
              "            robot.send_setpoint(0.0, 0.0, 0.0)\n        except Exception:",
              "            pass\n        except Exception:",

@@ -144,3 +144,31 @@ def test_adaptation_against_the_sliding_variable_does_not_learn(fbfn, robot) -> 
     g[0] = -40.0
     s, _, worst = error_dynamics(fbfn, robot, 3.0, gains=g)
     assert worst == pytest.approx(6.0) and abs(s) > 0.27
+
+
+@pytest.mark.parametrize("reset", [1.0, 0.0])
+def test_weights_restart_from_zero_on_every_arming(robot, reset) -> None:
+    """control_step with controller fbfn and learnt weights in its state: a reset period
+    (cmd.reset = 1: the start, every re-arm) hands on exactly zero weights (not adapted
+    during it: the block is disabled while reset); a normal period carries them on, moved
+    by at most T gamma |S| plus the leak (here S is a few units: well under 1)."""
+    from balbot.codegen.controllers import CMD, REF, SENSORS, STATE, default_params
+    from balbot.codegen.fbfn import WEIGHTS
+
+    step = build_blocks(robot)["control_step"]
+    par = default_params(robot)
+    par[[p.name for p in robot.tunables()].index("controller")] = 2.0   # fbfn
+    sens = {n: 0.0 for n in SENSORS} | {"battery_v": 12.0, "knee_ticks_l": 2048.0,
+                                         "knee_ticks_r": 2048.0, "acc_z_raw": 8192.0}
+    w = {n: 0.5 + 0.1 * i for i, n in enumerate(WEIGHTS)}
+    st = {n: 0.0 for n in STATE} | w
+    cmd = {n: 0.0 for n in CMD} | {"reset": reset}
+    ref = {n: 0.0 for n in REF} | {"dt": T}
+    _, nxt, _ = step([sens[n] for n in SENSORS], [st[n] for n in STATE],
+                     [ref[n] for n in REF], [cmd[n] for n in CMD], par)
+    got = dict(zip(STATE, np.array(nxt).ravel(), strict=True))
+    if reset:
+        assert all(got[n] == 0.0 for n in WEIGHTS), {n: got[n] for n in WEIGHTS}
+    else:
+        assert all(0.0 < abs(got[n] - w[n]) < 0.1 for n in WEIGHTS[:N_BAL]), \
+            {n: (got[n], w[n]) for n in WEIGHTS}
