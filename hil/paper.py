@@ -1,6 +1,6 @@
 """The paper's four simulations (section IV: yaw-rate SMC step, speed SMC step, motion
-generator on the line and on the circle) on the C firmware + plant, SMC and LQR side by
-side: four figures and a table of their metrics (`balbot paper`, `make paper`).
+generator on the line and on the circle) on the C firmware + plant, SMC, SMC + FBFN and LQR
+side by side: four figures and a table of their metrics (`balbot paper`, `make paper`).
 
 Each run is the sweep's job for the scenario (hil/batch.py run_one, the same engine as
 `balbot sweep examples/paper.toml`), run once with its time series; the rows are the
@@ -19,11 +19,11 @@ import numpy as np
 
 __all__ = ["run_paper", "TABLE_KEYS", "CONTROLLERS"]
 
-CONTROLLERS = ("smc", "lqr")
+CONTROLLERS = ("smc", "fbfn", "lqr")
 TABLE_KEYS = ("fell", "max_pitch_deg", "rise_time_s", "overshoot_pct", "settling_time_s",
               "steady_state_error", "step_max_pitch_deg", "final_speed_error",
               "final_yaw_rate_error", "final_position_error_m", "final_heading_error_deg")
-_COLOUR = {"smc": "C0", "lqr": "C3"}
+_COLOUR = {"smc": "C0", "fbfn": "C2", "lqr": "C3"}
 
 
 def _runs(spec: Any) -> list[tuple[Any, str, dict[str, Any]]]:
@@ -32,7 +32,7 @@ def _runs(spec: Any) -> list[tuple[Any, str, dict[str, Any]]]:
 
     out = []
     for ctrl in CONTROLLERS:
-        s = replace(spec, controller=ctrl).with_robots(1)
+        s = replace(spec, controllers=(ctrl,)).with_robots(1)
         jobs = s.jobs()
         if s.calibrate:             # the robot's calibrated geometry, as the sweep runs it
             from balbot.hil.sweep import calibration
@@ -138,7 +138,7 @@ def run_paper(spec: Any, out: Path) -> dict[str, Any]:
     lines += ["| " + " | ".join(_cell(r[k]) for k in ("scenario", "controller", *TABLE_KEYS))
               + " |" for r in table]
     (out / "metrics.md").write_text(
-        f"# The paper's four simulations ({spec.path}), SMC and LQR\n\n"
+        f"# The paper's four simulations ({spec.path}), SMC, SMC + FBFN and LQR\n\n"
         "C firmware + plant (the sweep's engine), robot 0 of the spec. Units: s, %, "
         "m/s or rad/s (steady_state_error: of the stepped quantity), m, deg. `-`: does not "
         "apply (no step, no pose reference).\n\n" + "\n".join(lines) + "\n\n"

@@ -1,6 +1,6 @@
 """`balbot paper`: the paper's four simulations (examples/paper.toml: yaw-rate and speed
 SMC steps, the motion generator on the line and on the circle) on the C firmware + plant,
-SMC and LQR side by side: four figures and a table of their metrics in --out."""
+SMC, SMC + FBFN and LQR side by side: four figures and a table of their metrics in --out."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ from balbot.host.errors import BalbotError
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("paper", help="the paper's four simulations, SMC and LQR: figures and "
-                                     "a metrics table", description=__doc__)
+    p = sub.add_parser("paper", help="the paper's four simulations, SMC, FBFN and LQR: figures "
+                                     "and a metrics table", description=__doc__)
     p.add_argument("--spec", help="scenario spec (default examples/paper.toml)")
     p.add_argument("--out", default="build/paper", help="output folder (default build/paper)")
     p.set_defaults(func=run)

@@ -263,7 +263,9 @@ def run(args: argparse.Namespace) -> int:
                      | {"p95_true_error_m":
                         summary["percentiles"]["final_position_error_m"]["p95"],
                         "p95_odometry_error_m":
-                        summary["percentiles"]["odometry_position_error_m"]["p95"]}, indent=2))
+                        summary["percentiles"]["odometry_position_error_m"]["p95"]}
+                     | ({"per_controller": summary["per_controller"]}
+                        if len(spec.controllers) > 1 else {}), indent=2))
     parts.remove()      # runs.parquet and the report are whole: the parts are done with
     print(f"rows: {out / 'runs.parquet'}\nsummary: {out / 'summary.json'}\nreport: {report}",
           file=sys.stderr)

@@ -18,6 +18,7 @@ from balbot.host.errors import BalbotError
 #: Searched when the spec has no [tune] table (per controller: the LQR weights are not
 #: live parameters, so its search is the yaw and motion-generator gains).
 DEFAULT_SECTIONS = {"smc": ("gains.balance", "gains.yaw", "gains.motion"),
+                    "fbfn": ("gains.balance", "gains.yaw", "gains.motion", "gains.fbfn"),
                     "lqr": ("gains.yaw", "gains.motion")}
 #: Without a [tune] range the search stays within this factor of the default (and within
 #: robot.toml's bounds): the bounds alone are wide enough that most draws just fall.
@@ -76,6 +77,10 @@ def run(args: argparse.Namespace) -> int:
     if args.trials < 1:
         raise BalbotError("--trials must be at least 1")
     spec = load(args)
+    if len(spec.controllers) != 1:
+        raise BalbotError(f"{spec.path}: [sweep] controller lists "
+                          f"{', '.join(spec.controllers)}: tune searches one controller's "
+                          f"gains; give one")
     robot = load_robot()
     space = search_space(spec, robot)
     if not space:

@@ -136,13 +136,18 @@ def summarize(spec: Spec, rows: list[dict[str, Any]], *, worst: int = 5,
             *STEP_KEYS)
     pct = {k: {f"p{q}": _pct([r[k] for r in ok], q) for q in (50, 95, 99)} | {
         "max": _pct([r[k] for r in ok], 100)} for k in keys}
-    per_scen = {}
-    for sc in spec.scenarios:
-        rs = [r for r in rows if r["scenario"] == sc.name]
-        per_scen[sc.name] = {
-            "runs": len(rs), "survival_rate": sum(not r["fell"] for r in rs) / max(1, len(rs)),
-            "p95_true_error_m": _pct([r["final_position_error_m"] for r in rs
-                                      if not r["fell"]], 95)}
+    def part(rs: list[dict[str, Any]]) -> dict[str, Any]:
+        return {"runs": len(rs), "survival_rate": sum(not r["fell"] for r in rs) / max(1, len(rs)),
+                "p95_true_error_m": _pct([r["final_position_error_m"] for r in rs
+                                          if not r["fell"]], 95)}
+
+    # controller as a factor ([sweep] controller = [...]): each scenario per controller,
+    # "circle [fbfn]"; the totals above then pool the controllers
+    many = len(spec.controllers) > 1
+    per_scen = {(f"{sc.name} [{c}]" if many else sc.name): part(
+        [r for r in rows if r["scenario"] == sc.name and r["controller"] == c])
+        for sc in spec.scenarios for c in spec.controllers}
+    per_ctrl = {c: part([r for r in rows if r["controller"] == c]) for c in spec.controllers}
 
     def badness(r: dict[str, Any]) -> tuple[int, float]:
         e = r["final_position_error_m"]
@@ -154,7 +159,7 @@ def summarize(spec: Spec, rows: list[dict[str, Any]], *, worst: int = 5,
         "scenarios": [s.name for s in spec.scenarios], "runs": len(rows),
         "scenario_kinds": {s.name: s.kind for s in spec.scenarios},
         "out": None if out is None else str(out),
-        "controller": spec.controller,
+        "controller": ", ".join(spec.controllers), "per_controller": per_ctrl,
         "survival_rate": surv,
         "fell": sum(r["fell"] for r in rows),
         "not_ok": sum(r["status"] != "ok" for r in rows),

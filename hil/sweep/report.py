@@ -212,6 +212,15 @@ def write_report(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any],
         f"</tr>" for r in summary["worst_runs"])
     steps_html = _step_plots(out, rows, summary, step_series or {})
     skipped = ", ".join(summary["skipped_parameters"]) or "none"
+    per_ctrl = summary.get("per_controller", {})
+    ctrl_html = "" if len(per_ctrl) < 2 else (
+        "<h2>Controllers side by side</h2><table><tr><th>controller</th><th>scenario</th>"
+        "<th>runs</th><th>survival</th><th>P95 true err [mm]</th></tr>" + "".join(
+            f"<tr><td>{html.escape(c)}</td><td>{html.escape(name)}</td><td>{p['runs']}</td>"
+            f"<td>{100 * p['survival_rate']:.1f} %</td><td>{mm(p['p95_true_error_m'])}</td></tr>"
+            for c in per_ctrl for name, p in [("all", per_ctrl[c])] + [
+                (k.rsplit(" [", 1)[0], v) for k, v in summary["per_scenario"].items()
+                if k.endswith(f" [{c}]")]) + "</table>")
     body = f"""<!doctype html><meta charset="utf-8"><title>balbot sweep</title>
 <style>body{{font-family:sans-serif;max-width:1300px}} td,th{{padding:2px 8px;font-size:12px}}
 code{{font-size:11px}}</style>
@@ -224,6 +233,7 @@ True position error of survivors: P50 {mm(pct['final_position_error_m']['p50'])}
 P95 {mm(pct['final_position_error_m']['p95'])} mm; odometry's own: P95
 {mm(pct['odometry_position_error_m']['p95'])} mm. Parameters the plant does not have yet
 (skipped): {html.escape(skipped)}.</p>
+{ctrl_html}
 {''.join(f'<p><img src="{p.name}"></p>' for p in imgs)}
 {'<h2>Step responses</h2>' + steps_html if steps_html else ''}
 <h2>Worst runs</h2><table><tr><th>robot</th><th>scenario</th><th>fell</th>

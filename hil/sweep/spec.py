@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 from balbot.codegen.robot import Robot, load
+from balbot.common import protocol as P
 from balbot.hil.lockstep import SCENARIO_KINDS, Job, Scenario
 from balbot.hil.world import FaultError, parse_fault
 
@@ -27,6 +28,8 @@ __all__ = ["SpecError", "Dist", "Spec", "load_spec", "parse_spec", "DISTS"]
 
 DISTS = ("fixed", "uniform", "normal")
 SHAPES = ("line", "circle", "figure8")
+#: the firmware's controller select (protocol.toml's enum)
+CONTROLLERS = tuple(v.name for v in P.SPEC.enums["controller"].values)
 #: The paper's four simulations (section IV, Table 1: v_r = 0.25 m/s, w_r = 0.5 rad/s).
 PAPER = {
     "yaw_step": {"kind": "yaw_step", "step": 0.5, "step_at": 1.0, "duration": 10.0},
@@ -75,7 +78,7 @@ class Spec:
     path: Path
     robots: int
     seed: int
-    controller: str
+    controllers: tuple[str, ...]                 # every robot runs every scenario with each
     scenarios: tuple[Scenario, ...]
     dists: tuple[Dist, ...]                      # drawn and used
     skipped: tuple[str, ...] = ()                # [plant.pending] names the plant lacks
@@ -84,6 +87,14 @@ class Spec:
     tune: dict[str, tuple[float, float]] = field(default_factory=dict)
     params: dict[str, float] = field(default_factory=dict)   # live params for every run
     calibrate: bool = False     # UMBmark each robot first (hil/sweep/calibration.py)
+
+    @property
+    def controller(self) -> str:
+        """The controller of a one-controller spec (what `balbot tune` tunes)."""
+        if len(self.controllers) != 1:
+            raise SpecError(f"{self.path}: [sweep] controller lists {len(self.controllers)} "
+                            f"controllers; this needs one")
+        return self.controllers[0]
 
     def with_robots(self, n: int) -> Spec:
         if n < 1:
@@ -107,8 +118,9 @@ class Spec:
 
     def jobs(self, params: dict[str, float] | None = None) -> list[Job]:
         live = {**self.params, **(params or {})}
-        return [Job(sc, plant, self.robot_seed(i), self.controller, live, i)
-                for i, plant in enumerate(self.draws()) for sc in self.scenarios]
+        return [Job(sc, plant, self.robot_seed(i), c, live, i)
+                for i, plant in enumerate(self.draws()) for sc in self.scenarios
+                for c in self.controllers]
 
 
 def load_spec(path: str | Path, *, strict: bool = False, robot: Robot | None = None) -> Spec:
@@ -148,11 +160,14 @@ def parse_spec(data: dict[str, Any], path: Path = Path("<spec>"), *, strict: boo
     limit = float(_num(f"{path}: [sweep] time_limit_s", sw.get("time_limit_s", 120.0)))
     retries = int(_num(f"{path}: [sweep] retries", sw.get("retries", 2), integer=True))
     controller = sw.get("controller", "smc")
+    controllers = tuple(controller) if isinstance(controller, list) else (controller,)
     if robots < 1 or seed < 0 or duration <= 0 or limit <= 0 or retries < 0:
         raise SpecError(f"{path}: [sweep] needs robots >= 1, seed >= 0, duration > 0, "
                         f"time_limit_s > 0 and retries >= 0")
-    if controller not in ("smc", "lqr", "fbfn"):
-        raise SpecError(f"{path}: [sweep] controller: expected smc, lqr or fbfn, got "
+    if (not controllers or len(set(controllers)) != len(controllers)
+            or any(c not in CONTROLLERS for c in controllers)):
+        raise SpecError(f"{path}: [sweep] controller: expected one of smc, lqr, fbfn or a "
+                        f"list of them without repeats (a factor of the sweep), got "
                         f"{controller!r}")
     calibrate = sw.get("calibrate", False)
     if not isinstance(calibrate, bool):
@@ -216,7 +231,7 @@ def parse_spec(data: dict[str, Any], path: Path = Path("<spec>"), *, strict: boo
         if both:
             raise SpecError(f"{path}: [params]/[tune] {both}: with [sweep] calibrate = true "
                             f"the calibration sets the odometry geometry; remove them")
-    return Spec(path, robots, seed, controller, tuple(scenarios), tuple(dists),
+    return Spec(path, robots, seed, controllers, tuple(scenarios), tuple(dists),
                 tuple(skipped), limit, retries, tune, params, calibrate)
 
 

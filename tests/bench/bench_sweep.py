@@ -1,11 +1,14 @@
 """Robustness sweeps (balbot sweep): the envelope of issue 8 section 4 (examples/sweep.toml:
-200 robots x circle/line/figure8, 30 s, nominal controller), the same for the LQR baseline
-(added to build/controller_comparison.md), the run rate and the distributed engine's
+200 robots x circle/line/figure8, 30 s, nominal controller), the same for SMC + FBFN and the
+LQR baseline (added to build/controller_comparison.md), the run rate and the distributed engine's
 overhead.
 
 Keys:
 - ``envelope_*``: examples/sweep.toml with its seed, every parameter today's plant has
   (``envelope_skipped_params``: the ones it lacks yet). P95 over the surviving runs.
+  ``envelope_fbfn_*``, ``envelope_lqr_*``: the same robots and scenarios under SMC + FBFN
+  (issue 18 asks survival 200/200 with a P95 true error no worse than the fixed SMC's:
+  ``envelope_fbfn_p95_ratio`` <= 1) and the LQR.
 - ``sweep_robot_seconds_per_s``: simulated robot-seconds per wall second, local engine, all
   cores, library already built (the run rate; RATE_ROBOTS robots, the median of
   RATE_TRIALS windows). ``sweep_single_run_robot_seconds_per_s``: the same jobs run one
@@ -119,8 +122,10 @@ def run() -> dict[str, Any]:
         cal_wall = time.perf_counter() - t0
         rows, wall = _timed(spec, eng)
         s = summarize(spec, rows)
-        lqr_spec = replace(spec, controller="lqr")
+        lqr_spec = replace(spec, controllers=("lqr",))
         lqr = summarize(lqr_spec, run_sweep(lqr_spec, eng))
+        fbfn_spec = replace(spec, controllers=("fbfn",))
+        fbfn = summarize(fbfn_spec, run_sweep(fbfn_spec, eng))
         # the run rate with the library built and the runners warm: the first RATE_ROBOTS
         # robots again, RATE_TRIALS windows of the sweep and of the same (calibrated) jobs
         # in this process, in turn (a few seconds each on a shared machine)
@@ -156,6 +161,11 @@ def run() -> dict[str, Any]:
         envelope_p95_odometry_error_m=s["percentiles"]["odometry_position_error_m"]["p95"],
         envelope_skipped_params=",".join(spec.skipped),
         envelope_wall_s=round(wall, 1),
+        envelope_fbfn_survival_rate=round(fbfn["survival_rate"], 4),
+        envelope_fbfn_p95_true_error_m=fbfn["percentiles"]["final_position_error_m"]["p95"],
+        envelope_fbfn_p95_ratio=round(
+            fbfn["percentiles"]["final_position_error_m"]["p95"]
+            / s["percentiles"]["final_position_error_m"]["p95"], 3),
         envelope_lqr_survival_rate=round(lqr["survival_rate"], 4),
         envelope_lqr_p95_true_error_m=lqr["percentiles"]["final_position_error_m"]["p95"],
         **throughput(sim_s, sweep_walls, single_walls, cores),
@@ -199,9 +209,9 @@ def run() -> dict[str, Any]:
     if spec.calibrate:
         er, eb = (1e3 * out[f"envelope_p95_calib_error_{k}_m"] for k in ("radius", "half_track"))
         note = (f"Odometry geometry calibrated per robot first (UMBmark as `balbot calibrate"
-                f" --truth`; P95 |error| radius {er:.3f} mm, half-track {eb:.3f} mm); both"
+                f" --truth`; P95 |error| radius {er:.3f} mm, half-track {eb:.3f} mm); all"
                 f" controllers drive the same calibrated robots and scenarios.")
     TABLE.write_text(old.rstrip() + ("\n\n" if old else "") +
-                     _table_section({"smc": s, "lqr": lqr}, note))
+                     _table_section({"smc": s, "fbfn": fbfn, "lqr": lqr}, note))
     print(f"   (sweep bench: {time.perf_counter() - t0:.0f} s)")
     return out

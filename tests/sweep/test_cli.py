@@ -64,6 +64,28 @@ def test_sweep_writes_rows_summary_and_report(tmp_path: Path) -> None:
         assert png in html and (tmp_path / "out" / png).stat().st_size > 1000
 
 
+def test_a_sweep_compares_the_controllers_on_the_same_robots(tmp_path: Path) -> None:
+    """[sweep] controller = [...] (issue 18): each robot and scenario under SMC, SMC + FBFN
+    and LQR, the same plant and seed, side by side in the summary and the report."""
+    spec = tmp_path / "s.toml"
+    spec.write_text('[sweep]\nrobots = 1\nseed = 8\nduration = 3.0\n'
+                    'controller = ["smc", "fbfn", "lqr"]\n[[scenario]]\nname = "circle"\n'
+                    'trajectory = "circle"\n[plant]\nbody_mass = { dist = "uniform", rel = 0.3 }\n')
+    r = balbot("sweep", str(spec), "--robots", "1", "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr
+    rows = read_rows(tmp_path / "out" / "runs.parquet")
+    assert sorted(x["controller"] for x in rows) == ["fbfn", "lqr", "smc"]
+    assert len({(x["seed"], x["body_mass"]) for x in rows}) == 1
+    printed = json.loads(r.stdout)
+    assert set(printed["per_controller"]) == {"smc", "fbfn", "lqr"}
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert set(s["per_scenario"]) == {"circle [smc]", "circle [fbfn]", "circle [lqr]"}
+    for x in rows:
+        assert s["per_scenario"][f"circle [{x['controller']}]"]["survival_rate"] == \
+            (0.0 if x["fell"] else 1.0)
+    assert "Controllers side by side" in (tmp_path / "out" / "report.html").read_text()
+
+
 @pytest.mark.parametrize("text, words", [
     ("[sweep]\nrobots = 2\n", "[[scenario]]"),
     (SMALL.replace("[plant.pending]\n", ""), "[plant] tyre_wear"),

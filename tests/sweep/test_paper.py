@@ -1,4 +1,5 @@
-"""`balbot paper`: the figures and the table, SMC and LQR; the table is the sweep's rows."""
+"""`balbot paper`: the figures and the table, SMC, SMC + FBFN and LQR; the table is the
+sweep's rows."""
 
 from __future__ import annotations
 
@@ -40,14 +41,14 @@ def test_paper_writes_figures_and_a_table_that_are_the_sweeps(tmp_path: Path, ca
     for f in doc["figures"]:
         assert (out / f).stat().st_size > 20_000
     md = (out / "metrics.md").read_text()
-    assert "| yaw step | smc |" in md and "| line | lqr |" in md
+    assert "| yaw step | smc |" in md and "| line | lqr |" in md and "| line | fbfn |" in md
     assert "| scenario | controller |" in capsys.readouterr().out
     got = {(r["scenario"], r["controller"]): r for r in doc["rows"]}
-    assert len(got) == 4
+    assert len(got) == 6
     spec = load_spec(spec_file)
     with LocalEngine(1) as eng:
-        for ctrl in ("smc", "lqr"):
-            for row in run_sweep(replace(spec, controller=ctrl), eng):
+        for ctrl in ("smc", "fbfn", "lqr"):
+            for row in run_sweep(replace(spec, controllers=(ctrl,)), eng):
                 mine = got[(row["scenario"], ctrl)]
                 for k, v in mine.items():
                     if k in ("scenario", "controller"):

@@ -35,6 +35,9 @@ def spec(**over):
      ["[plant.body_mass]", "mean 9"]),
     ({"params": {"k1": 99.0}}, ["[params] k1", "bounds"]),
     ({"tune": {"wheel_radius": [0.1, 0.2]}}, ["[tune] wheel_radius", "live"]),
+    ({"sweep": {"controller": "pid"}}, ["[sweep] controller", "'pid'"]),
+    ({"sweep": {"controller": ["smc", "smc"]}}, ["[sweep] controller", "repeats"]),
+    ({"sweep": {"controller": []}}, ["[sweep] controller"]),
 ])
 def test_bad_specs_are_refused_naming_the_field(data, words) -> None:
     with pytest.raises(SpecError) as e:
@@ -96,3 +99,50 @@ def test_the_example_specs_load_and_name_what_the_plant_lacks() -> None:
     assert s.skipped == () and "ground_mu" in [d.name for d in s.dists]
     assert load_spec(REPO / "examples" / "sweep.toml", strict=True).skipped == ()
     assert len(load_spec(REPO / "examples" / "paper.toml").scenarios) == 4
+
+
+def test_the_controller_is_a_factor_every_robot_and_scenario_runs_with_each() -> None:
+    """[sweep] controller = [...]: 2 robots x 2 scenarios x 3 controllers = 12 jobs, each
+    (robot, scenario) pair with the same plant and noise seed under every controller (a
+    comparison on the same robots), and robot i the same as in a one-controller sweep."""
+    sc = [{"name": "c", "trajectory": "circle"}, {"name": "l", "trajectory": "line"}]
+    plant = {"body_mass": {"dist": "uniform", "rel": 0.3}}
+    many = parse_spec({"sweep": {"robots": 2, "seed": 3, "controller": ["smc", "fbfn", "lqr"]},
+                       "scenario": sc, "plant": plant}, Path("t.toml"))
+    one = parse_spec({"sweep": {"robots": 2, "seed": 3, "controller": "fbfn"},
+                      "scenario": sc, "plant": plant}, Path("t.toml"))
+    jobs = many.jobs()
+    assert len(jobs) == 12 and one.controller == "fbfn"
+    for r in range(2):
+        for name in ("c", "l"):
+            js = [j for j in jobs if j.robot == r and j.scenario.name == name]
+            assert sorted(j.controller for j in js) == ["fbfn", "lqr", "smc"]
+            assert len({(j.seed, j.plant["body_mass"]) for j in js}) == 1
+    assert [(j.robot, j.scenario.name, j.seed, j.plant) for j in one.jobs()] == [
+        (j.robot, j.scenario.name, j.seed, j.plant) for j in jobs if j.controller == "fbfn"]
+    with pytest.raises(SpecError, match="needs one"):
+        _ = many.controller     # balbot tune: one controller's gains
+
+
+def test_a_controller_factor_summary_keeps_the_controllers_apart() -> None:
+    from balbot.hil.sweep import summarize
+
+    s = parse_spec({"sweep": {"robots": 2, "seed": 3, "controller": ["smc", "fbfn"]},
+                    "scenario": [{"name": "c", "trajectory": "circle"}]}, Path("t.toml"))
+    nan = float("nan")
+    # hand rows: smc 1 of 2 fell, fbfn none; errors 2 and 4 mm (fbfn), 3 mm (smc)
+    rows = [{"robot": j.robot, "scenario": "c", "controller": j.controller, "status": "ok",
+             "fell": False, "final_position_error_m": e, "odometry_position_error_m": e,
+             "final_heading_error_deg": 0.0, "max_pitch_deg": 1.0, "saturation_s": 0.0,
+             "final_speed_error": 0.0, "final_yaw_rate_error": 0.0, "seed": j.seed,
+             "rise_time_s": nan, "overshoot_pct": nan, "settling_time_s": nan,
+             "steady_state_error": nan, "step_max_pitch_deg": nan}
+            for j, e in zip(s.jobs(), (0.003, 0.002, nan, 0.004), strict=True)]
+    rows[2]["fell"] = True
+    out = summarize(s, rows)
+    assert out["controller"] == "smc, fbfn"
+    assert out["per_controller"]["smc"]["survival_rate"] == 0.5
+    assert out["per_controller"]["fbfn"]["survival_rate"] == 1.0
+    assert out["per_scenario"]["c [fbfn]"]["p95_true_error_m"] == pytest.approx(
+        0.002 + 0.95 * 0.002)   # numpy's linear percentile of (2, 4) mm
+    assert out["per_scenario"]["c [smc]"]["p95_true_error_m"] == pytest.approx(0.003)
