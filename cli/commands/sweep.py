@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
     if args.replay is not None or args.row is not None:
         return replay(args)
     spec, parts, out = _parts(args)
-    total = spec.robots * len(spec.scenarios)
+    total = spec.robots * len(spec.scenarios) * len(spec.controllers)
     kept = set(parts.done())
     already = len(kept)
     if already:

@@ -213,6 +213,7 @@ def write_report(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any],
     steps_html = _step_plots(out, rows, summary, step_series or {})
     skipped = ", ".join(summary["skipped_parameters"]) or "none"
     per_ctrl = summary.get("per_controller", {})
+    ctrl_factor = f" x {len(per_ctrl)} controllers" if len(per_ctrl) > 1 else ""
     ctrl_html = "" if len(per_ctrl) < 2 else (
         "<h2>Controllers side by side</h2><table><tr><th>controller</th><th>scenario</th>"
         "<th>runs</th><th>survival</th><th>P95 true err [mm]</th></tr>" + "".join(
@@ -225,8 +226,8 @@ def write_report(out: Path, rows: list[dict[str, Any]], summary: dict[str, Any],
 <style>body{{font-family:sans-serif;max-width:1300px}} td,th{{padding:2px 8px;font-size:12px}}
 code{{font-size:11px}}</style>
 <h1>Sweep: {html.escape(summary['spec'])}</h1>
-<p>{summary['robots']} robots x {len(summary['scenarios'])} scenarios = {summary['runs']} runs,
-seed {summary['seed']}, controller {summary['controller']}.
+<p>{summary['robots']} robots x {len(summary['scenarios'])} scenarios{ctrl_factor} =
+{summary['runs']} runs, seed {summary['seed']}, controller {summary['controller']}.
 <b>Survival {100 * summary['survival_rate']:.1f} %</b> ({summary['fell']} fell,
 {summary['not_ok']} runs without a normal end).
 True position error of survivors: P50 {mm(pct['final_position_error_m']['p50'])} mm,
