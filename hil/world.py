@@ -45,6 +45,7 @@ class EmuConfig(C.Structure):
         ("pitch_index", C.c_int32), ("pitch_rate_index", C.c_int32),
         ("ground_pitch_rad", C.c_double),
         ("plant_p", C.POINTER(C.c_double)), ("plant_np", C.c_int32),
+        ("hold_until_driven", C.c_int32),
     ]
 
 
@@ -268,7 +269,11 @@ class World:
         from balbot.hil.plant import STATE, initial_state, plant_params
         self.nx = int(lib.emu_nx())
         self.plant_p = (C.c_double * len(RUNTIME))(*plant_params(pr))
-        x = np.asarray(initial_state(pr) if x0 is None else x0, dtype=float)
+        # On a ramp (ground_slope_deg; the plant's pitch is against the ground's normal) the
+        # robot starts upright against the true vertical, held still until it arms (emu.h
+        # hold_until_driven), as one holds the real robot there until it balances.
+        self.slope = math.radians(pr["ground_slope_deg"])
+        x = np.asarray(initial_state(pr, pitch=self.slope) if x0 is None else x0, dtype=float)
         if x.shape != (self.nx,):
             raise ValueError(f"x0 has shape {x.shape}, the plant has nx={self.nx}")
         plant_dt = 1_000_000 / pr["plant_rate_hz"]
@@ -287,7 +292,8 @@ class World:
             pitch_index=_index(STATE, "pitch"), pitch_rate_index=_index(STATE, "dpitch"),
             # where the body comes to rest when it tips (the floor; less: leaning on a box)
             ground_pitch_rad=GROUND_PITCH_RAD if ground_pitch_rad is None else ground_pitch_rad,
-            plant_p=self.plant_p, plant_np=len(self.plant_p))
+            plant_p=self.plant_p, plant_np=len(self.plant_p),
+            hold_until_driven=int(self.slope != 0.0))
         self._x0 = (C.c_double * self.nx)(*x)
         self._rx_buf = C.create_string_buffer(1 << 16)
         self._rec_buf = (EmuRecord * 4096)()
@@ -339,8 +345,8 @@ class World:
         return int(self.lib.emu_run_until(int(t_us)))
 
     def place(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0, pitch: float = 0.0) -> None:
-        """Pick the robot up and put it down at rest (upright unless ``pitch``, within
-        +-PLACE_PITCH_MAX_DEG: lying on the floor at most)."""
+        """Pick the robot up and put it down at rest (upright unless ``pitch``, against the
+        true vertical, within +-PLACE_PITCH_MAX_DEG: lying on the floor at most)."""
         if not all(math.isfinite(v) for v in (x, y, yaw, pitch)):
             raise ValueError("place: x, y, yaw and pitch must be finite numbers")
         if abs(pitch) > math.radians(PLACE_PITCH_MAX_DEG):
@@ -348,7 +354,7 @@ class World:
                              f"+-{PLACE_PITCH_MAX_DEG:g} deg (lying on the floor)")
         from balbot.hil.plant import initial_state
         xs = (C.c_double * self.nx)(*initial_state(self.plant_robot, x=x, y=y, yaw=yaw,
-                                                    pitch=pitch))
+                                                    pitch=pitch + self.slope))
         self.lib.emu_set_state(xs)
 
     # host link ----------------------------------------------------------------------------

@@ -453,6 +453,13 @@ MUTATIONS: list[Mutation] = [
              ("tests/controllers/test_fbfn.py::test_weights_restart_from_zero_on_every_arming",),
              "issue 18: the weights are firmware state that restarts from 0 on every arming; "
              "kept, a robot re-armed after a fall would start with what it learnt while falling"),
+    Mutation("emu-ramp-not-held", "firmware/hal/emu/emu_world.c",
+             "w->d[6] = cfg->hold_until_driven ? 1.0 : 0.0;",
+             "w->d[6] = 0.0;",
+             ("tests/hil/test_emulator_payload.py::"
+              "test_on_a_ramp_the_robot_is_held_until_it_arms_then_leans_into_the_slope",),
+             "issue 18: unheld on a ramp, the robot's unpowered wheels roll it down and it "
+             "falls during the boot, before it can arm"),
     Mutation("experiment-no-zero-on-exit", "host/experiment.py",
              "            robot.send_setpoint(0.0, 0.0, 0.0)\n        except Exception:",
              "            pass\n        except Exception:",

@@ -52,7 +52,7 @@ STATE = ["x", "y", "yaw", "pitch", "phi_l", "phi_r", "dphi_l", "dphi_r", "dpitch
          "dx", "dy", "dyaw", "gap_l", "gap_r", "wm_l", "wm_r", *ground.BRISTLES, "charge_ah",
          "dknee_l", "dknee_r"]
 NX = len(STATE)
-ND = 6
+ND = 7  # step L, step R, push, torque enable L, R, battery V, held (plant_inputs)
 
 # What `--plant-param` accepts: every name the plant or the run (sim / emulator start) reads.
 # Anything else in robot.toml belongs to the controllers or the firmware and is refused.
@@ -187,10 +187,13 @@ def payload_overrides(robot: Robot, mass: float, height: float) -> dict[str, flo
 
 
 def plant_inputs(robot: Robot, *, step_left: bool = False, step_right: bool = False,
-                 push: float = 0.0, enable: tuple[float, float] = (1.0, 1.0)) -> np.ndarray:
-    """The ``d`` vector of a run on this plant robot (the battery from battery_voltage)."""
+                 push: float = 0.0, enable: tuple[float, float] = (1.0, 1.0),
+                 held: bool = False) -> np.ndarray:
+    """The ``d`` vector of a run on this plant robot (the battery from battery_voltage).
+    ``held``: a hand keeps the robot still (every rate zero, so the IMU reads gravity
+    alone): the emulator's start on a ramp until the robot arms (emu.h hold_until_driven)."""
     return np.array([float(step_left), float(step_right), push, enable[0], enable[1],
-                     robot["battery_voltage"]])
+                     robot["battery_voltage"], float(held)])
 
 
 def build_plant(robot: Robot, *, quantize: bool = True,
@@ -314,6 +317,8 @@ def build_plant(robot: Robot, *, quantize: bool = True,
                       ground.bristle_rates(robot, slip, zb, roll_speeds(x), mu_w),
                       i_pack / 3600.0,
                       knee_ddot)
+    # held (d[6]): the hand holds the robot still against everything above
+    xdot = ca.if_else(d[6] > 0.5, ca.SX.zeros(NX), xdot)
     ode = ca.Function("ode", [x, u, d, *psym], [xdot])
 
     k1 = ode(x, u, d, *psym)

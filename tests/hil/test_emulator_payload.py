@@ -45,3 +45,24 @@ def test_payload_spec_refuses_a_negative_mass() -> None:
         parse_fault("payload:mass=-1", ROBOT)
     f = parse_fault("payload:mass=2,height=0.3,at=4", ROBOT)
     assert (f.a, f.b, f.t_us) == (2.0, 0.3, 4_000_000)
+
+
+def test_on_a_ramp_the_robot_is_held_until_it_arms_then_leans_into_the_slope(
+        emu_lib: Path) -> None:
+    """ground_slope_deg = 5 (issue 18's ramp): until armed the robot stands still, upright
+    against the true vertical (the plant's pitch, against the ground's normal, is the 5 deg;
+    x unchanged), held as one holds the real robot there. Balancing, the tyres hold the
+    whole robot: lean = asin(2.646 / 2.6 sin 5 deg 0.1 / 0.2414) = 2.11 deg against the
+    vertical (the sim's test, tests/sim/test_fbfn_scenarios.py), 7.11 deg in the plant."""
+    ramp = ROBOT.with_overrides({"ground_slope_deg": 5.0})
+    w = World.create(ROBOT, lib=emu_lib, private=True, seed=3, plant_robot=ramp)
+    w.run_until(BOOT_US + 400_000)
+    held = np.array([list(r.truth) for r in w.records()])
+    assert len(held) > 100
+    assert np.allclose(held[:, 3], np.radians(5.0), rtol=0, atol=1e-12)   # pitch
+    assert np.allclose(held[:, :2], 0.0, rtol=0, atol=1e-12)              # x, y
+    w.host_rx(P.encode(P.ModeMsg(mode=P.Mode.BALANCE, controller=2), 1))
+    w.run_until(BOOT_US + 10_400_000)
+    late = np.array([list(r.truth) for r in w.records() if r.t_us > BOOT_US + 6_400_000])
+    assert abs(np.degrees(late[:, 3].mean()) - 7.11) < 0.3
+    assert np.degrees(np.abs(late[:, 3])).max() < 12.0

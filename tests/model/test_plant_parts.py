@@ -261,13 +261,15 @@ def _yaw(P):
 def _tilt(P, psid=0.0):
     """Torque off, at rest 0.05 rad forward (turning at psi' with the wheels rolling along):
     the wheeled pendulum on a free floor, by Lagrange on (x, theta) (CoM at L, I_yy about it):
-    m x'' + M L c th'' - M L s psi'^2 = 0,
-    (I_yy + M L^2) th'' + M L c x'' - psi'^2 s c (I_xx - I_zz + M L^2) = M g L s."""
+    m x'' + M L c th'' - M L s psi'^2 = F,
+    (I_yy + M L^2) th'' + M L c x'' - psi'^2 s c (I_xx - I_zz + M L^2) = M g L s + F L c,
+    F = -M g sin(slope): a ramp's gravity along the ground, at the CoM (heading along x)."""
     M, L, g = P["body_mass"], P["com_height"], P["gravity"]
     m = M + 2 * P["wheel_mass"]
     s, c = math.sin(0.05), math.cos(0.05)
+    F = -M * g * math.sin(math.radians(P["ground_slope_deg"]))
     num = M * g * L * s + psid**2 * s * c * (P["body_ixx"] - P["body_izz"] + M * L * L) \
-        - (M * L) ** 2 * s * c * psid**2 / m
+        - (M * L) ** 2 * s * c * psid**2 / m + F * L * c * (1 - M / m)
     return {"dpitch": num / (P["body_iyy"] + M * L * L - (M * L * c) ** 2 / m)}
 
 
@@ -312,6 +314,7 @@ _EFFECTS = [
     ("body_iyy", 0.14274, "tilt", _tilt, "dpitch", 0.03),
     ("wheel_mass", 0.0207, "tilt", _tilt, "dpitch", 0.1),
     ("body_ixx", 0.14274, "turn", lambda P: _tilt(P, 2.0), "dpitch", 0.1),
+    ("ground_slope_deg", 8.0, "tilt", _tilt, "dpitch", 0.03),
 ]
 
 
@@ -461,9 +464,28 @@ def test_the_knee_servo_follows_its_lag_then_its_slew_limit(robot):
         4 * 4.32 / 0.015, rel=0.01)
 
 
+@pytest.mark.parametrize("x0, length", [(-0.15, 0.3), (0.0, 0.3), (0.05, 0.3), (-1.0, 0.0)])
+def test_a_patch_of_floor_is_its_own_friction_under_the_wheel_on_it(robot, x0, length):
+    """The tyre scenario (left wheel at world x = 0) with ground_patch_mu 0.1 on x in [x0,
+    x0 + length], edges smoothed over 1 cm (robot.toml's doc): mu = ground_mu + (0.1 -
+    ground_mu) on, on = (tanh(-x0 / 1 cm) - tanh(-(x0 + length) / 1 cm)) / 2: inside 0.1,
+    on the edge halfway, 5 cm off and with no length ground_mu."""
+    r = robot.with_overrides({"plant_rate_hz": F20K, "ground_patch_mu": 0.1,
+                              "ground_patch_x": x0, "ground_patch_length": length})
+    P = _hand_params(r)
+    on = 0.5 * (math.tanh(-x0 / 0.01) - math.tanh(-(x0 + length) / 0.01))
+    P["ground_mu"] = r["ground_mu"] + (0.1 - r["ground_mu"]) * on
+    got = _measure(r, "tyre", "dphi_l")
+    assert got == pytest.approx(_tyre(P)["dphi_l"], rel=0.05), (got, P["ground_mu"])
+    if on > 0.9:    # and the patch does matter here
+        assert abs(got - _measure(r.with_overrides({"ground_patch_length": 0.0}), "tyre",
+                                  "dphi_l")) > 0.1 * abs(got)
+
+
 def test_every_plant_equation_parameter_has_its_hand_checked_effect(robot):
     covered = ({e[0] for e in _EFFECTS} | {e[0] for e in _imu_effects(robot)}
-               | {"knee_servo_tau", "knee_servo_speed"})
+               | {"knee_servo_tau", "knee_servo_speed"}     # their own tests above
+               | {"ground_patch_mu", "ground_patch_x", "ground_patch_length"})
     assert covered == PLANT_PARAMS - _RUN_SETTINGS
 
 

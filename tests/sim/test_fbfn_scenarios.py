@@ -71,8 +71,13 @@ def payload_runs():
 def test_a_payload_mid_run_neither_falls_and_fbfn_tracks_no_worse(payload_runs) -> None:
     """1.5 kg 0.15 m above the axle at t = 10 s on the circle (+58 % mass). Hand bounds:
     upright (|pitch| < 30 deg) and within a centimetre RMS after the change; FBFN's RMS
-    error no more than 10 % above the fixed SMC's. (Issue 18 asks for half: see the
-    report; both already sit at the sensor/backlash floor of the nominal circle.)"""
+    error no more than 10 % above the fixed SMC's.
+    Issue 18 asks for at most half the SMC's; that is NOT met (bench figure
+    fbfn_payload_rms_ratio, 1.015 when measured): this payload does not degrade the fixed
+    SMC (its RMS true error 2.80 mm over 5-10 s, 2.66 mm after), and ~95 % of that error is
+    the odometry's own (2.52 mm RMS, the same under FBFN: slip no controller sees); the
+    controller's error against its own estimate is 0.67 mm (SMC) and 0.61 mm (FBFN). The
+    last assert below keeps that reason true."""
     rms = {}
     for c, r in payload_runs.items():
         assert len(r.t) == 5000 and _max_pitch_deg(r) < FELL_DEG, c
@@ -80,6 +85,9 @@ def test_a_payload_mid_run_neither_falls_and_fbfn_tracks_no_worse(payload_runs) 
         rms[c] = float(np.sqrt(np.mean(_position_error(r)[after] ** 2)))
         assert rms[c] < 0.01, (c, rms[c])
     assert rms["fbfn"] <= 1.1 * rms["smc"], rms
+    r = payload_runs["smc"]
+    before = (r.t >= 5.0) & (r.t < 10.0)
+    assert rms["smc"] <= 1.1 * float(np.sqrt(np.mean(_position_error(r)[before] ** 2)))
 
 
 def test_the_weights_learn_the_payload_but_stay_inside_their_bounds(payload_runs) -> None:

@@ -45,6 +45,10 @@ typedef struct {
    * emu_plant_param_names), copied by emu_init; NULL: the library's own (emu_plant_p0). */
   const double *plant_p;
   int32_t plant_np;
+  /* Nonzero: the robot is held still at x0 (a hand on it: the plant's input d[6]) until
+   * both wheels are driven (torque on: armed), as one holds the real robot on a ramp until
+   * it balances; unheld, its unpowered wheels would let it roll down and fall during boot. */
+  int32_t hold_until_driven;
 } emu_config_t;
 
 /* Plant state size the library was built for (the generated plant's nx). */

@@ -7,7 +7,8 @@
 #include "emu.h" /* EMU_TRUTH_N */
 
 #define EMU_PLANT_NU 4
-#define EMU_PLANT_ND 6 /* step L, step R, push, torque enable L, R, battery open-circuit V */
+#define EMU_PLANT_ND 7 /* step L, step R, push, torque enable L, R, battery open-circuit V,
+                        * held (emu.h hold_until_driven) */
 #define EMU_PLANT_NNOISE 5
 /* Run-time plant parameters (hil.plant.RUNTIME): the vector p every plant function takes,
  * emu_plant_np doubles named (comma-separated, in order) by emu_plant_param_names; the

@@ -85,6 +85,7 @@ static void plant_step(void) {
   w->d[3] = wheel_drive(&w->servo[HAL_WHEEL_L]);
   w->d[4] = wheel_drive(&w->servo[HAL_WHEEL_R]);
   w->d[5] = w->battery_v;
+  if (w->d[6] > 0.5 && w->d[3] > 0.5 && w->d[4] > 0.5) w->d[6] = 0.0; /* armed: let go */
   double xn[EMU_NX_MAX];
   emu_plant_step(w->x, w->u, w->d, w->p, xn);
   memcpy(w->x, xn, sizeof(double) * (size_t)w->nx);
@@ -139,6 +140,7 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
   w->next_imu_us = emu_plant_imu_period_us;
   w->d[5] = w->battery_v;
+  w->d[6] = cfg->hold_until_driven ? 1.0 : 0.0;
   sample_sensors();
   return 0;
 }
