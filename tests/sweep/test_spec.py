@@ -99,6 +99,9 @@ def test_the_example_specs_load_and_name_what_the_plant_lacks() -> None:
     assert s.skipped == () and "ground_mu" in [d.name for d in s.dists]
     assert load_spec(REPO / "examples" / "sweep.toml", strict=True).skipped == ()
     assert len(load_spec(REPO / "examples" / "paper.toml").scenarios) == 4
+    # issue 18: the controllers side by side on the adaptation scenarios
+    for name in ("paper.toml", "adaptation.toml", "ramp.toml"):
+        assert load_spec(REPO / "examples" / name).controllers == ("smc", "fbfn", "lqr")
 
 
 def test_the_controller_is_a_factor_every_robot_and_scenario_runs_with_each() -> None:
