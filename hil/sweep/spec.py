@@ -164,10 +164,11 @@ def parse_spec(data: dict[str, Any], path: Path = Path("<spec>"), *, strict: boo
     if robots < 1 or seed < 0 or duration <= 0 or limit <= 0 or retries < 0:
         raise SpecError(f"{path}: [sweep] needs robots >= 1, seed >= 0, duration > 0, "
                         f"time_limit_s > 0 and retries >= 0")
-    if (not controllers or len(set(controllers)) != len(controllers)
+    if (not controllers or not all(isinstance(c, str) for c in controllers)
+            or len(set(controllers)) != len(controllers)
             or any(c not in CONTROLLERS for c in controllers)):
-        raise SpecError(f"{path}: [sweep] controller: expected one of smc, lqr, fbfn or a "
-                        f"list of them without repeats (a factor of the sweep), got "
+        raise SpecError(f"{path}: [sweep] controller: expected one of {', '.join(CONTROLLERS)} "
+                        f"or a list of them without repeats (a factor of the sweep), got "
                         f"{controller!r}")
     calibrate = sw.get("calibrate", False)
     if not isinstance(calibrate, bool):

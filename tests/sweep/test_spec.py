@@ -38,6 +38,7 @@ def spec(**over):
     ({"sweep": {"controller": "pid"}}, ["[sweep] controller", "'pid'"]),
     ({"sweep": {"controller": ["smc", "smc"]}}, ["[sweep] controller", "repeats"]),
     ({"sweep": {"controller": []}}, ["[sweep] controller"]),
+    ({"sweep": {"controller": [["smc"]]}}, ["[sweep] controller"]),
 ])
 def test_bad_specs_are_refused_naming_the_field(data, words) -> None:
     with pytest.raises(SpecError) as e:
