@@ -13,7 +13,8 @@ from balbot.codegen.fbfn import N_BAL, N_YAW, exp_neg
 from balbot.codegen.model import reduced_model
 
 T = 1 / 200
-# [gains.fbfn] defaults: gamma_bal, gamma_yaw, w_max_bal, w_max_yaw, leak, keep, tilt_deg
+# [gains.fbfn] (robot.toml's, but gamma_bal 40: the bounds below are derived for these):
+# gamma_bal, gamma_yaw, w_max_bal, w_max_yaw, leak, keep, tilt_deg
 GAINS = [40.0, 10.0, 6.0, 4.0, 0.02, 0.3, 15.0]
 SMC = [1.0, 1.5, 0.5, 0.5, 0.5, 0.5]  # r1, r2, k_s1, phi_s1, k_eta1, phi_eta (robot.toml)
 VEL_LIMIT = 200 * 0.229 * 2 * math.pi / 60  # velocity_limit_units x the XM430 unit, rad/s
