@@ -157,6 +157,7 @@ def test_fbfn_chatters_less_than_the_fixed_smc_on_the_circle() -> None:
     assert e["fbfn"] < e["smc"], e
 
 
+@pytest.mark.timeout(900)  # 600 s of robot time: ~100 s alone, 190-840 s on a loaded machine
 def test_weights_stay_bounded_without_drift_over_ten_minutes_of_circle() -> None:
     """The nominal robot for 600 s: no weight reaches half its projection bound (the leak,
     not the clamp, keeps them: 3 of 6), and the second five minutes do not exceed the first
