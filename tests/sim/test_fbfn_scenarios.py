@@ -73,11 +73,11 @@ def test_a_payload_mid_run_neither_falls_and_fbfn_tracks_no_worse(payload_runs) 
     upright (|pitch| < 30 deg) and within a centimetre RMS after the change; FBFN's RMS
     error no more than 10 % above the fixed SMC's.
     Issue 18 asks for at most half the SMC's; that is NOT met (bench figure
-    fbfn_payload_rms_ratio, 1.015 when measured): this payload does not degrade the fixed
-    SMC (its RMS true error 2.80 mm over 5-10 s, 2.66 mm after), and ~95 % of that error is
-    the odometry's own (2.52 mm RMS, the same under FBFN: slip no controller sees); the
-    controller's error against its own estimate is 0.67 mm (SMC) and 0.61 mm (FBFN). The
-    last assert below keeps that reason true."""
+    fbfn_payload_rms_ratio, 1.05 when measured; 1.015 with fbfn_gamma_bal 40): this payload
+    does not degrade the fixed SMC (its RMS true error 2.80 mm over 5-10 s, 2.66 mm after),
+    and ~95 % of that error is the odometry's own (2.52 mm RMS SMC, 2.54 mm FBFN: slip no
+    controller sees); the error against the robot's own estimate is 0.67 mm (SMC) and
+    0.72 mm (FBFN). The last assert below keeps that reason true."""
     rms = {}
     for c, r in payload_runs.items():
         assert len(r.t) == 5000 and _max_pitch_deg(r) < FELL_DEG, c
