@@ -204,16 +204,16 @@ class Replayer:
     def robot(self, values: dict[str, float]) -> Robot:
         return self.nominal.with_overrides({**self.base, **values})
 
-    def _period(self, latency_steps: int) -> ca.Function:
+    def _period(self) -> ca.Function:
         """One control period of the closed loop in one compiled call (a call costs as much
         as a few plant steps, so one, not five): the sensors read at the period's start,
         ``control_step``, then the plant steps of hil/sim.py with the goals the latency
-        gives (the older ``u_applied`` until ``latency`` plant steps have passed, then the
-        new one: this period's goal, or with whole periods of delay ``u_next`` from the
-        caller's queue), the IMU library sampling in between (``flags``/``dts``)."""
-        if latency_steps in self._periods:
-            return self._periods[latency_steps]
-        delay_periods, latency = divmod(latency_steps, self.sub)
+        gives (the older ``u_applied`` for the first ``lat`` plant steps, then the new one:
+        this period's goal, or with whole periods of delay (``nodelay`` 0) ``u_next`` from
+        the caller's queue), the IMU library sampling in between (``flags``/``dts``). The
+        latency is an input, so plants of different latencies run side by side."""
+        if self._periods:
+            return self._periods[0]
         pl = self.plant
         sub = self.sub
         sym = ca.MX.sym
@@ -224,77 +224,95 @@ class Replayer:
             sym("d", ND)
         flags, dts, noise = sym("flags", sub), sym("dts", sub), sym("noise", imu.NRAW_NOISE, sub)
         p, params = sym("p", len(RUNTIME)), sym("params", len(self.params))
+        lat, nodelay = sym("lat"), sym("nodelay")
         _l, wvel, wticks, kticks = pl["sensors"](x, u_applied, ds, ca.DM.zeros(5), p)
         dticks = ca.if_else(first, ca.DM.zeros(2), wticks - ticks_prev)
         battery_v = pl["supply"](x, u_applied, ds, p)
         sens = ca.vertcat(imu_prev, wvel, dticks, kticks, battery_v, acc_prev)
         goal, state_n, tel = self.step(sens, state, ca.DM.zeros(6), cmd, params)
         tr = pl["truth"](x, ds, p)
-        u_old, u_new = u_applied, (goal if delay_periods == 0 else u_next)
+        u_old, u_new = u_applied, ca.if_else(nodelay, goal, u_next)
         xp, cp, io, ao = x, cs, imu_prev, acc_prev
         for i in range(sub):
-            xp = pl["plant_step"](xp, u_old if i < latency else u_new, ds, p)
-            a, g = pl["imu_raw"](xp, u_old if i + 1 < latency else u_new, ds, noise[:, i], p)
+            xp = pl["plant_step"](xp, ca.if_else(lat > i, u_old, u_new), ds, p)
+            a, g = pl["imu_raw"](xp, ca.if_else(lat > i + 1, u_old, u_new), ds, noise[:, i], p)
             c_n, rpy, gd, words = pl["cimu_step"](cp, a, g, dts[i], p)
             cp = ca.if_else(flags[i], c_n, cp)
             io = ca.if_else(flags[i], ca.vertcat(rpy[0:2], gd), io)
             ao = ca.if_else(flags[i], words[0:3], ao)
-        f = ca.Function(f"replay_period_{latency_steps}",
+        f = ca.Function("replay_period",
                         [x, cs, imu_prev, acc_prev, state, ticks_prev, first, u_applied, u_next,
-                         cmd, ds, flags, dts, noise, p, params],
+                         cmd, ds, flags, dts, noise, p, params, lat, nodelay],
                         [xp, cp, io, ao, state_n, wticks, goal, tel, tr])
-        self._periods[latency_steps] = compiled(f)
-        return self._periods[latency_steps]
+        self._periods[0] = compiled(f)
+        return self._periods[0]
 
     def run(self, values: dict[str, float] | None = None, *, until: int | None = None
             ) -> dict[str, np.ndarray]:
         """The replay with these plant values (on top of ``base``): COLUMNS (and the truth
         as ``truth_<name>``) on the recording's grid; a fallen run ends early (shorter)."""
-        values = dict(values or {})
-        robot = self.robot(values)
-        p = ca.DM(plant_params(robot))
-        params = ca.DM(self.params)
+        return self.run_many([values or {}], until=until)[0]
+
+    def run_many(self, many: list[dict[str, float]], *, until: int | None = None,
+                 threads: int = 2) -> list[dict[str, np.ndarray]]:
+        """``run`` of each plant in ``many`` (any latencies), side by side: one mapped call
+        per control period for all of them (casadi ``map`` over ``threads`` threads), so a
+        Jacobian's replays cost about one replay's Python loop, spread over the cores. Each
+        result is the one ``run`` gives alone (the same noise)."""
+        robots = [self.robot(dict(v)) for v in many]
+        m = len(robots)
         dtp, sub, T = self.dtp, self.sub, self.T
-        latency_steps = int(round(robot["actuation_latency"] / dtp))
-        if latency_steps < 0:
+        lat_steps = np.array([int(round(r["actuation_latency"] / dtp)) for r in robots])
+        if np.any(lat_steps < 0):
             raise ValueError("actuation_latency must not be negative")
-        delay_periods = latency_steps // sub
-        period = self._period(latency_steps)
+        delays, lat_in = np.divmod(lat_steps, sub)     # whole periods, plant steps
+        p = np.column_stack([plant_params(r) for r in robots])
+        params = ca.DM(self.params)
+        period = self._period()
+        if m > 1:
+            period = period.map(m, "thread", max(1, min(threads, m)))
         imu_raw, cimu_step = self.plant["imu_raw"], self.plant["cimu_step"]
         rec = self.rec
         n_rec = len(rec) if until is None else min(until, len(rec))
         n_pre = int(round(PREROLL_S / T))
-        d = plant_inputs(robot)
-        x = initial_state(robot)
+        d = np.column_stack([plant_inputs(r) for r in robots])
+        x = np.column_stack([initial_state(r) for r in robots])
         rng = np.random.default_rng(self.seed)
         walk_rng = np.random.default_rng([self.seed, 0x77616C6B])
         walk = np.zeros(imu.NWALK)
-        state = np.zeros(len(ctl.STATE))
+        state = np.zeros((len(ctl.STATE), m))
         kz = self.nominal["knee_zero_ticks"]
-        u_rest = np.array([0.0, 0.0, kz, kz])
-        # goals on their way: the one applied after this period is queue[0] (whole periods
-        # of delay; none: this period's own goal, inside the compiled period)
-        queue = deque([u_rest] * delay_periods)
+        u_rest = np.tile(np.array([[0.0], [0.0], [kz], [kz]]), (1, m))
+        # the goals of the last periods, newest last (a plant with D whole periods of delay
+        # applies the one of D + 1 periods ago, then after its latency's plant steps the one
+        # of D ago; D = 0: this period's own, inside the compiled period)
+        hist = deque([u_rest] * (int(delays.max()) + 1), maxlen=int(delays.max()) + 1)
+        cols = np.arange(m)
         u_applied = u_rest
-        ticks_prev = np.zeros(2)
-        cimu = np.array(imu.cimu_settled_state(robot, pitch=0.0))
+        ticks_prev = np.zeros((2, m))
+        white0 = rng.standard_normal(imu.NWHITE)
+        cimu, imu_out, acc_out = [], [], []
+        for i, r in enumerate(robots):
+            a, g = imu_raw(x[:, i], u_applied[:, i], d[:, i], np.concatenate([white0, walk]),
+                           p[:, i])
+            c_n, rpy, gd, words = cimu_step(imu.cimu_settled_state(r, pitch=0.0), a, g, 0.0,
+                                            p[:, i])
+            cimu.append(np.array(c_n).ravel())
+            imu_out.append(np.concatenate([np.array(rpy).ravel()[:2], np.array(gd).ravel()]))
+            acc_out.append(np.array(words).ravel()[0:3])
+        cimu, imu_out, acc_out = (np.column_stack(v) for v in (cimu, imu_out, acc_out))
         dt_us = int(round(dtp * 1e6))
         imu_us = int(round(1e6 / imu.update_hz(self.nominal)))
         last_imu_us = 0
-        a, g = imu_raw(x, u_applied, d, np.concatenate([rng.standard_normal(imu.NWHITE), walk]),
-                       p)
-        c_n, rpy, gd, words = cimu_step(cimu, a, g, 0.0, p)
-        cimu = np.array(c_n).ravel()
-        imu_out = np.concatenate([np.array(rpy).ravel()[:2], np.array(gd).ravel()])
-        acc_out = np.array(words).ravel()[0:3]
         t_imu_us = imu_us
         tel_idx = [ctl.TELEMETRY.index(c) for c in COLUMNS if c in ctl.TELEMETRY]
         tel_names = [c for c in COLUMNS if c in ctl.TELEMETRY]
-        out = {c: np.full(n_rec, np.nan) for c in COLUMNS}
-        for name in TRUTH:
-            out[f"truth_{name}"] = np.full(n_rec, np.nan)
+        outs = [{c: np.full(n_rec, np.nan) for c in (*COLUMNS, *(f"truth_{t}" for t in TRUTH))}
+                for _ in range(m)]
         pitch_i = TRUTH.index("pitch")
-        n_done = 0
+        n_done = np.zeros(m, int)
+        alive = np.ones(m, bool)
+        params_m = np.tile(np.array(params).reshape(-1, 1), (1, m))
         for k in range(n_pre + n_rec):
             j = k - n_pre                       # the recording's period (< 0: pre-roll)
             if j < 0:
@@ -318,26 +336,33 @@ class Replayer:
                 if flag[i]:
                     walk += np.sqrt(dts[i]) * walk_rng.standard_normal(imu.NWALK)
                 nz[imu.NWHITE:, i] = walk
-            u_next = queue[0] if delay_periods else u_rest
-            res = period(x, cimu, imu_out, acc_out, state, ticks_prev, float(k == 0),
-                         u_applied, u_next, cmd, d, flag, dts, nz, p, params)
+            u_applied = np.column_stack([hist[-1 - delays[i]][:, i] for i in cols])
+            u_next = np.column_stack([hist[-delays[i]][:, i] if delays[i] else u_rest[:, i]
+                                      for i in cols])
+            res = period(x, cimu, imu_out, acc_out, state, ticks_prev,
+                         np.full((1, m), float(k == 0)), u_applied, u_next,
+                         np.tile(np.array(cmd).reshape(-1, 1), (1, m)), d,
+                         np.tile(flag.reshape(-1, 1), (1, m)),
+                         np.tile(dts.reshape(-1, 1), (1, m)), np.tile(nz, (1, m)), p,
+                         params_m, lat_in.reshape(1, -1).astype(float),
+                         (delays == 0).reshape(1, -1).astype(float))
             x, cimu, imu_out, acc_out, state, ticks_prev, goal, tel, tr = (
-                np.array(v).ravel() for v in res)
-            if delay_periods:
-                queue.append(goal)
-                u_applied = queue.popleft()
-            else:
-                u_applied = goal
+                np.array(v).reshape(-1, m, order="F") for v in res)
+            hist.append(goal)
             if j >= 0:
-                for c, i in zip(tel_names, tel_idx, strict=True):
-                    out[c][j] = tel[i]
-                out["wheel_goal_l"][j], out["wheel_goal_r"][j] = goal[0], goal[1]
-                for i, name in enumerate(TRUTH):
-                    out[f"truth_{name}"][j] = tr[i]
-                n_done = j + 1
-                if abs(tr[pitch_i]) > math.radians(80):
+                for i in np.flatnonzero(alive):
+                    o = outs[i]
+                    for c, ti in zip(tel_names, tel_idx, strict=True):
+                        o[c][j] = tel[ti, i]
+                    o["wheel_goal_l"][j], o["wheel_goal_r"][j] = goal[0, i], goal[1, i]
+                    for ti, name in enumerate(TRUTH):
+                        o[f"truth_{name}"][j] = tr[ti, i]
+                    n_done[i] = j + 1
+                    if not abs(tr[pitch_i, i]) <= math.radians(80):
+                        alive[i] = False
+                if not alive.any():
                     break
-        return {c: v[:n_done] for c, v in out.items()}
+        return [{c: v[:n_done[i]] for c, v in o.items()} for i, o in enumerate(outs)]
 
 
 #: What `balbot replay` compares: column, unit shown, factor from the telemetry's unit.
