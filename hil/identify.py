@@ -79,7 +79,10 @@ BURN_IN_S = 0.5
 FD_STEP = 0.03
 MAX_STEP = 0.3          # at most 30 % (0.3 deg of bias) per iteration
 REL_TOL = 2e-3          # stop when an iteration gains less than this of the cost
-VALLEY_STEPS = (0.08, 0.16, 0.32)   # along a weak direction, in log(value)
+LAMBDAS = (1e-3, 3e-2, 1.0)     # Levenberg-Marquardt damping factors tried each iteration
+#: The replays are noise-free (the model's expected run): the recording's noise alone is
+#: left in the residual, not a second, independent realisation of it.
+QUIET = {"imu_gyro_noise_dps": 0.0, "imu_acc_noise_ug": 0.0, "imu_gyro_bias_walk_dps_rts": 0.0}
 
 
 @dataclass
@@ -146,133 +149,98 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     count = [0]
     cache: dict[tuple, np.ndarray] = {}
 
-    def res_at(z: np.ndarray, lat_steps: int) -> np.ndarray:
-        key = (lat_steps, *np.round(z, 12))
-        if key not in cache:
-            vals = _to_values(z, nominal)
-            vals[LATENCY] = lat_steps * dtp
-            cache[key] = residuals(rec, rp.run(vals))
-            count[0] += 1
-        return cache[key]
+    def key(z: np.ndarray, lat: int) -> tuple:
+        return (lat, *np.round(z, 12))
+
+    def batch(points: list[tuple[np.ndarray, int]]) -> list[np.ndarray]:
+        """The residuals at each (z, latency steps), the new ones replayed side by side."""
+        todo = list(dict.fromkeys(key(z, lt) for z, lt in points if key(z, lt) not in cache))
+        if todo:
+            vals = []
+            for k in todo:
+                v = _to_values(np.array(k[1:]), nominal)
+                vals.append({**v, **QUIET, LATENCY: k[0] * dtp})
+            for k, out in zip(todo, rp.run_many(vals), strict=True):
+                cache[k] = residuals(rec, out)
+            count[0] += len(todo)
+        return [cache[key(z, lt)] for z, lt in points]
 
     def cost(z: np.ndarray, lat: int) -> float:
-        return float(np.sum(res_at(z, lat) ** 2))
+        r = batch([(z, lat)])[0]
+        return float(r @ r)
 
-    z = np.zeros(len(FREE))
+    def show(z: np.ndarray) -> str:
+        return ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items())
+
+    n_par = len(FREE)
+    z = np.zeros(n_par)
     z[FREE.index("imu_pitch_bias_deg")] = nominal["imu_pitch_bias_deg"]
     lat0 = int(round(nominal[LATENCY] / dtp))
-    cost_nominal = cost(z, lat0)
+    # the latency, coarse, at the nominal robot
+    grid = sorted({lat0, *range(3, 24, 5)})
+    profile = {lt: float(r @ r) for lt, r in zip(grid, batch([(z, lt) for lt in grid]),
+                                                  strict=True)}
+    cost_nominal = profile[lat0]
     progress(f"nominal robot: cost {cost_nominal:.4g}")
-    # the latency, coarse then fine, at the nominal robot
-    profile = {lat0: cost_nominal}
-    for lat in range(3, 24, 5):
-        profile[lat] = cost(z, lat)
     lat = min(profile, key=profile.get)
     progress(f"latency (coarse): {lat * dtp * 1e3:.0f} ms")
 
     lo = np.array([-20.0 if n in ADDITIVE else math.log(0.2) for n in FREE])
     hi = np.array([20.0 if n in ADDITIVE else math.log(5.0) for n in FREE])
+    eye = np.eye(n_par)
 
-    def jacobian(z: np.ndarray, lat: int, r: np.ndarray) -> np.ndarray:
-        J = np.empty((len(r), len(FREE)))
-        for i in range(len(FREE)):
-            zz = z.copy()
-            zz[i] += FD_STEP
-            J[:, i] = (res_at(zz, lat) - r) / FD_STEP
-        return J
+    def around(z: np.ndarray, lat: int) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """Residuals at (z, lat), their forward-difference Jacobian and the residuals at the
+        latency's neighbours, in one batch."""
+        nb = [lt for lt in (lat - 1, lat + 1) if lt >= 0]
+        pts = [(z, lat)] + [(z + FD_STEP * eye[i], lat) for i in range(n_par)] + \
+            [(z, lt) for lt in nb]
+        rs = batch(pts)
+        r = rs[0]
+        J = np.column_stack([(rs[1 + i] - r) / FD_STEP for i in range(n_par)])
+        return r, J, dict(zip(nb, rs[1 + n_par:], strict=True))
 
-    def lm(z: np.ndarray, lat: int, J: np.ndarray, iterations: int
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Levenberg-Marquardt on z at one latency, from the Jacobian J (measured by
-        forward differences or carried over), updated by Broyden's rank-one formula (a
-        replay per iteration, not one per parameter); measured again when an updated one
-        misled; converged after three refused steps or a gain below REL_TOL."""
-        lam, fresh, rejected = 1e-3, False, 0
-        r = res_at(z, lat)
-        for it in range(iterations):
-            c0 = float(r @ r)
-            g, H = J.T @ r, J.T @ J
-            dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
+    # Levenberg-Marquardt: each iteration one batch for the Jacobian (and the latency's
+    # neighbours at the same robot), one for the candidate steps (several damping factors
+    # at this latency, the Gauss-Newton step from each neighbour's residual at its own):
+    # the best of them all is taken, the latency moving with the body's scale it trades
+    # against; converged when none is better or the gain is below REL_TOL.
+    r, J, nbr = around(z, lat)
+    for it in range(max_iterations):
+        c0 = float(r @ r)
+        for lt, rn in nbr.items():
+            profile[lt] = min(profile.get(lt, math.inf), float(rn @ rn))
+        H = J.T @ J
+        D = np.diag(np.diag(H) + 1e-9)
+        cands: list[tuple[np.ndarray, int]] = []
+
+        def step(rr: np.ndarray, lam: float) -> np.ndarray:
+            dz = np.linalg.solve(H + lam * D, -J.T @ rr)
             dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
-            zn = np.clip(z + dz, lo, hi)
-            rn = res_at(zn, lat)
-            c1 = float(rn @ rn)
-            step = zn - z
-            if step @ step > 0:
-                J = J + np.outer(rn - r - J @ step, step) / float(step @ step)
-            if c1 < c0:
-                z, r, lam, fresh, rejected = zn, rn, max(lam / 4, 1e-6), False, 0
-            else:
-                lam, rejected = lam * 8, rejected + 1
-                if not fresh:
-                    J, fresh = jacobian(z, lat, r), True
-            progress(f"  {lat * dtp * 1e3:.0f} ms, iteration {it + 1}: cost "
-                     f"{min(c0, c1):.4g}; " + ", ".join(
-                         f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-            if (c1 < c0 and c0 - c1 < REL_TOL * c0) or rejected >= 3:
-                break
-        return z, r, J
+            return np.clip(z + dz, lo, hi)
 
-    def valley(z: np.ndarray, lat: int, r: np.ndarray, J: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Line searches along the two least-determined directions of J^T J (the body's
-        overall scale: mass, inertia and friction together, seen only through the servos'
-        load), where the quantised replay's rough cost stalls Levenberg-Marquardt: the
-        best of steps +-VALLEY_STEPS, then a few more iterations from there if it moved."""
-        w, V = np.linalg.eigh(J.T @ J / np.maximum(1e-12, np.diag(J.T @ J)).max())
-        moved = False
-        for i in (0, 1):
-            v = V[:, i] / np.max(np.abs(V[:, i]))
-            c_best, z_best = float(r @ r), z
-            for sgn in (1, -1):
-                for h in VALLEY_STEPS:
-                    zz = np.clip(z + sgn * h * v, lo, hi)
-                    c = cost(zz, lat)
-                    if c >= c_best:
-                        break
-                    c_best, z_best = c, zz
-            if z_best is not z:
-                z, r, moved = z_best, res_at(z_best, lat), True
-                progress(f"  {lat * dtp * 1e3:.0f} ms, along a weak direction: cost "
-                         f"{float(r @ r):.4g}; " + ", ".join(
-                             f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-        if moved:
-            z, r, J = lm(z, lat, jacobian(z, lat, r), max(4, max_iterations // 3))
-        return z, r, J
-
-    # the fit at the coarse latency, then at its neighbours from there (the latency
-    # trades against the body's scale, so each is fitted, not just evaluated), moving
-    # while a neighbour's fit is better
-    z, r, J = lm(z, lat, jacobian(z, lat, res_at(z, lat)), max_iterations)
-    profile[lat] = float(r @ r)
-    progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {profile[lat]:.4g}")
-    z, r, J = valley(z, lat, r, J)
-    profile[lat] = float(r @ r)
-    fits = {lat: (z, J)}
-    first = lat
-    for direction in (-1, 1):
-        moved = False
-        while lat + direction >= 0:
-            nl = lat + direction
-            zn, rn, Jn = lm(z, nl, J.copy(), max(4, max_iterations // 3))
-            profile[nl] = float(rn @ rn)
-            fits[nl] = (zn, Jn)
-            progress(f"latency {nl * dtp * 1e3:.0f} ms: cost {profile[nl]:.4g}")
-            if profile[nl] >= profile[lat]:
-                break
-            lat, z, r, J, moved = nl, zn, rn, Jn, True
-        if moved:
+        for lam in LAMBDAS:
+            cands.append((step(r, lam), lat))
+        for lt, rn in nbr.items():
+            cands.append((z, lt))
+            cands.append((step(rn, LAMBDAS[0]), lt))
+        costs = [float(x @ x) for x in batch(cands)]
+        best = int(np.argmin(costs))
+        c1 = costs[best]
+        progress(f"  iteration {it + 1}: cost {min(c0, c1):.4g} at "
+                 f"{(cands[best][1] if c1 < c0 else lat) * dtp * 1e3:.0f} ms; "
+                 + show(cands[best][0] if c1 < c0 else z))
+        if c1 >= c0:
             break
-    if lat != first:                # the weak directions again at the latency found
-        z, r, J = valley(z, lat, r, J)
-        profile[lat] = float(r @ r)
-    for d in (-1, 1):    # the latency's curvature at the final robot (the profile's own
-        if lat + d >= 0 and lat + d not in fits:       # where fitted, else evaluated)
-            profile[lat + d] = cost(z, lat + d)
-    r = res_at(z, lat)
+        z, lat = cands[best]
+        r, J, nbr = around(z, lat)
+        if c0 - c1 < REL_TOL * c0:
+            break
+    profile[lat] = float(r @ r)
+    for lt, rn in nbr.items():          # the latency's curvature at the final robot
+        profile[lt] = float(rn @ rn)
     # Gauss-Newton covariance from the forward-difference Jacobian at the optimum
-    J = jacobian(z, lat, r)
-    n_res, n_par = len(r), len(FREE)
+    n_res = len(r)
     s2 = float(r @ r) / max(1, n_res - n_par)
     s2 *= _neff_ratio(r, len(COST))
     try:
@@ -289,5 +257,5 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
         if lat >= 1 else math.nan
     sigma[LATENCY] = math.sqrt(2 * s2 / curv) if curv > 0 else math.inf
     return Identified(values, sigma, {n: float(nominal[n]) for n in (*FREE, LATENCY)},
-                      cost(z, lat), cost_nominal, count[0], time.perf_counter() - t_start,
+                      float(r @ r), cost_nominal, count[0], time.perf_counter() - t_start,
                       {k * dtp: v for k, v in sorted(profile.items()) if math.isfinite(v)})

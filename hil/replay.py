@@ -307,8 +307,9 @@ class Replayer:
         t_imu_us = imu_us
         tel_idx = [ctl.TELEMETRY.index(c) for c in COLUMNS if c in ctl.TELEMETRY]
         tel_names = [c for c in COLUMNS if c in ctl.TELEMETRY]
-        outs = [{c: np.full(n_rec, np.nan) for c in (*COLUMNS, *(f"truth_{t}" for t in TRUTH))}
-                for _ in range(m)]
+        tel_all = np.full((n_rec, len(tel_idx), m), np.nan)
+        goal_all = np.full((n_rec, 2, m), np.nan)
+        truth_all = np.full((n_rec, len(TRUTH), m), np.nan)
         pitch_i = TRUTH.index("pitch")
         n_done = np.zeros(m, int)
         alive = np.ones(m, bool)
@@ -350,19 +351,19 @@ class Replayer:
                 np.array(v).reshape(-1, m, order="F") for v in res)
             hist.append(goal)
             if j >= 0:
-                for i in np.flatnonzero(alive):
-                    o = outs[i]
-                    for c, ti in zip(tel_names, tel_idx, strict=True):
-                        o[c][j] = tel[ti, i]
-                    o["wheel_goal_l"][j], o["wheel_goal_r"][j] = goal[0, i], goal[1, i]
-                    for ti, name in enumerate(TRUTH):
-                        o[f"truth_{name}"][j] = tr[ti, i]
-                    n_done[i] = j + 1
-                    if not abs(tr[pitch_i, i]) <= math.radians(80):
-                        alive[i] = False
+                tel_all[j], goal_all[j], truth_all[j] = tel[tel_idx], goal[0:2], tr
+                n_done[alive] = j + 1
+                alive &= np.abs(tr[pitch_i]) <= math.radians(80)
                 if not alive.any():
                     break
-        return [{c: v[:n_done[i]] for c, v in o.items()} for i, o in enumerate(outs)]
+        outs = []
+        for i in range(m):
+            n = n_done[i]
+            o = {c: tel_all[:n, ti, i] for ti, c in enumerate(tel_names)}
+            o["wheel_goal_l"], o["wheel_goal_r"] = goal_all[:n, 0, i], goal_all[:n, 1, i]
+            o.update({f"truth_{t}": truth_all[:n, ti, i] for ti, t in enumerate(TRUTH)})
+            outs.append({c: np.array(o[c]) for c in (*COLUMNS, *(f"truth_{t}" for t in TRUTH))})
+        return outs
 
 
 #: What `balbot replay` compares: column, unit shown, factor from the telemetry's unit.
