@@ -12,6 +12,17 @@ IMU filter) free at its start; the closed loop is stable, so a single shooting i
 over the whole run stays near the recording when the parameters are right and drifts from
 it in a way the parameters explain when they are not.
 
+The replay's noise. A replay with the IMU's noise is a second, independent draw of it; the
+replays here are noise-free (QUIET), so the residual holds the recording's noise alone
+(on the CI case the cost at the hidden robot drops from 8700 to 6700, and robot.toml's
+friction x0.7 no longer beats the true one). But the closed loop with quantised sensors
+and the gears' play is chaotic: a change of 1e-9 in the body mass moves a replay by up to
+0.1 deg of pitch and 1 cm/s later in the run (most in the yaw steps) and its cost by up to
++-15 %, as much as 10 % on the body's scale does. Each point's replay is therefore the mean
+of ENSEMBLE members (a thousandth of the gyro's noise, enough to flip a few roundings): the
+model's expected run, whose cost is smooth enough to fit (its minimum at the hidden robot
+on the CI case; +-5 % on the body's scale still only ~+5 %).
+
 The cost. With ``y_c(k; theta)`` the replay's and ``r_c(k)`` the recording's column ``c``
 at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient)::
 
@@ -19,36 +30,54 @@ at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient):
 
 over ``c`` in COST (pitch, pitch rate, speed, yaw rate, both wheel goals), ``sigma_c`` each
 column's scale (SCALES: roughly what sensor noise leaves between two runs of the same robot),
-minimised by Levenberg-Marquardt on ``log(value / robot.toml's)`` (the IMU bias in
-degrees), the Jacobian by forward differences (a replay per parameter, FD_STEP: the
-quantised sensors make the cost rough below ~1 %) once and then by Broyden's rank-one
-updates (a replay per iteration). The actuation latency moves the plant's goals by whole
-plant steps (1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's
-robot first, then, each time the fit has converged, its two neighbours, moving while one
-is better.
+minimised by Levenberg-Marquardt on coordinates ``z`` (TO_LOG: logs of the values over
+robot.toml's, the IMU bias in degrees; body_mass and body_iyy as the body's scale and their
+ratio), the Jacobian by forward differences each iteration (FD_STEP: wide on the weak
+coordinates, where the cost is rough at the percent level), every replay of an iteration
+side by side in one mapped call per control period (Replayer.run_many: both cores, the
+Python loop shared). The actuation latency moves the plant's goals by whole plant steps
+(1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's robot first,
+then its two neighbours each iteration, a step taken at the better one when that is best.
 
 Uncertainty. Gauss-Newton: ``Cov = s^2 (J^T J)^-1`` at the optimum, ``s^2`` the residual
 variance ``S / (N - n)``, times ``N / N_eff`` because the residuals of neighbouring periods
-are correlated (``N_eff`` from the residuals' integrated autocorrelation); the latency's from
-the cost's curvature over its grid, ``2 s^2 / S''``.
+are correlated (``N_eff`` from the residuals' integrated autocorrelation), plus the chaos's
+share, ``sigma_S (J^T J)^-1`` with ``sigma_S`` the cost's spread over two other ensembles
+at the optimum (the minimum moves where the fit's parabola rises by about that); the
+latency's from the cost's curvature over its neighbours, ``(2 s^2 + sigma_S) / S''``. An
+estimate: the recording is itself one draw of the chaos, which no replay averages out.
 
-What is identifiable, and why (the experiment, host/experiment.py, is built for it):
+What is identifiable, and why (the experiment, host/experiment.py, is built for it).
+The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
+0.229 rev/min, ~0.1 N m per unit of velocity error, and the I gain clears that error in
+~60 ms, so the wheels follow their goals to about one unit of Present Velocity and one
+encoder tick. With the wheel's rotation relative to the body prescribed so, the pitch's
+equation (per unit of the body's mass) has the coefficients ``I_yy/m + (L + R)^2``,
+``L R + R^2`` and ``g L``, plus the wheels' known inertia (~2 % of the total):
 
-- ``com_height`` and ``body_iyy``: accelerating needs a lean; the pendulum's response to the
-  wheel's acceleration depends on ``m L / (I_yy + m L^2)`` alone, one number for two. The
-  knee move changes L by a known amount (the leg geometry), giving a second such number;
-  the two separate L and I_yy.
-- ``body_mass``: the pendulum's response does not see the mass alone, but the wheels carry
-  it: the servos' velocity error under the load (their finite P/I gains, the motor's
-  torque-speed line) and the friction-to-inertia balance on the speed steps.
-- ``viscous_friction``: the wheel-to-body torque proportional to their relative speed,
-  largest in the steady parts of the speed steps and the yaw steps.
-- ``velocity_i_gain`` (the servo's effective velocity response): the yaw steps load the
-  servos without the pendulum; the chirp's phase.
-- ``actuation_latency``: the chirp's phase at its higher frequencies and the balance loop's
-  ringing.
+- ``com_height`` L and the ratio ``body_iyy / body_mass``: the lean needed to accelerate
+  and the pendulum's ringing; the knee move changes L by a known amount (the leg
+  geometry), which separates L from the ratio. Well determined.
+- ``body_mass`` with ``body_iyy`` at their ratio (the body's scale): a near-symmetry of the
+  pendulum, seen only through the wheels' known inertia and the servos' load, i.e. their
+  velocity error of about a unit and a tick; the fit's weakest coordinate.
+- ``viscous_friction``: acts on the wheel-to-body rotation the servos prescribe, so it is
+  seen only in that same servo error, and there beside the load of the body; on the CI
+  case not identified (a factor 2 moves the cost less than the chaos does).
+- ``velocity_i_gain``, the servos' effective velocity response: how fast that load error is
+  cleared; the register value the firmware writes is known (robot.toml), so on a real
+  robot this is the response that value gives (the servo's own filters, the motor's
+  constants), fitted as that gain.
+- ``actuation_latency``: the chirp's phase and the balance loop's ringing: exact.
 - ``imu_pitch_bias_deg``: the robot balances with its CoM over the axle, so the pitch it
   reports while standing still is the bias (and the speed integrator's offset follows it).
+
+What would break the body's scale symmetry (not done): the servos' Present Current (126)
+or Present PWM (124) read with Present Velocity and Position (the same sync read, 4 bytes
+more per servo) and sent in the telemetry at the control rate: the torque itself, so the
+mass and the friction directly; a speed step that reaches the PWM limit (the acceleration
+it then reaches is the absolute torque over the absolute inertia), unsafe while balancing;
+or a known payload (payload_overrides: a second known change of the body).
 """
 
 from __future__ import annotations
@@ -76,13 +105,19 @@ COST = tuple(SCALES)
 BURN_IN_S = 0.5
 #: Forward-difference step on log(value) (3 %): the replay's quantised sensors make the cost
 #: rough below ~1 %, so the Jacobian is a secant over that scale.
-FD_STEP = 0.03
+FD_STEP = np.array([0.03, 0.1, 0.05, 0.15, 0.03, 0.05])
 MAX_STEP = 0.3          # at most 30 % (0.3 deg of bias) per iteration
 REL_TOL = 2e-3          # stop when an iteration gains less than this of the cost
 LAMBDAS = (1e-3, 3e-2, 1.0)     # Levenberg-Marquardt damping factors tried each iteration
 #: The replays are noise-free (the model's expected run): the recording's noise alone is
 #: left in the residual, not a second, independent realisation of it.
 QUIET = {"imu_gyro_noise_dps": 0.0, "imu_acc_noise_ug": 0.0, "imu_gyro_bias_walk_dps_rts": 0.0}
+#: Each point's replay is the mean of these members (gyro noise, deg/s: the first quiet, the
+#: others a thousandth of the chip's, enough to flip a few roundings): the quantised closed
+#: loop with gear play is chaotic (a change of 1e-9 in the body mass moves the cost by 10 %),
+#: so one replay is one draw of it; the members' mean is the model's expected run.
+ENSEMBLE = (0.0, 1e-4, 2e-4)
+ROUGH_SHIFT = 3e-4      # the other ensembles the cost's roughness is measured with
 
 
 @dataclass
@@ -115,8 +150,29 @@ def residuals(rec: Recording, out: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def mean_run(outs: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The members' mean (COST columns), as long as the longest (a fallen member left out
+    where it is missing)."""
+    n = max(len(o["pitch"]) for o in outs)
+    out = {}
+    for c in COST:
+        a = np.full((len(outs), n), np.nan)
+        for i, o in enumerate(outs):
+            a[i, :len(o[c])] = o[c]
+        out[c] = np.nanmean(a, axis=0)
+    return out
+
+
+#: The fitted coordinates z -> log(value / robot.toml's) (the bias: degrees): the body's
+#: scale z[1] moves body_mass and body_iyy together (the pendulum's near-symmetry: the
+#: pendulum sees their ratio, only the servos' load the scale), z[2] their ratio alone.
+TO_LOG = np.eye(len(FREE))
+TO_LOG[FREE.index("body_iyy"), FREE.index("body_mass")] = 1.0
+
+
 def _to_values(z: np.ndarray, nominal: Robot) -> dict[str, float]:
-    return {n: (float(z[i]) if n in ADDITIVE else float(nominal[n] * math.exp(z[i])))
+    lz = TO_LOG @ z
+    return {n: (float(lz[i]) if n in ADDITIVE else float(nominal[n] * math.exp(lz[i])))
             for i, n in enumerate(FREE)}
 
 
@@ -149,21 +205,26 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     count = [0]
     cache: dict[tuple, np.ndarray] = {}
 
-    def key(z: np.ndarray, lat: int) -> tuple:
-        return (lat, *np.round(z, 12))
+    def key(z: np.ndarray, lat: int, ens: tuple[float, ...]) -> tuple:
+        return (ens, lat, *np.round(z, 12))
 
-    def batch(points: list[tuple[np.ndarray, int]]) -> list[np.ndarray]:
+    def batch(points: list[tuple[np.ndarray, int]], ens: tuple[float, ...] = ENSEMBLE
+              ) -> list[np.ndarray]:
         """The residuals at each (z, latency steps), the new ones replayed side by side."""
-        todo = list(dict.fromkeys(key(z, lt) for z, lt in points if key(z, lt) not in cache))
+        todo = list(dict.fromkeys(key(z, lt, ens) for z, lt in points
+                                  if key(z, lt, ens) not in cache))
         if todo:
             vals = []
             for k in todo:
-                v = _to_values(np.array(k[1:]), nominal)
-                vals.append({**v, **QUIET, LATENCY: k[0] * dtp})
-            for k, out in zip(todo, rp.run_many(vals), strict=True):
-                cache[k] = residuals(rec, out)
-            count[0] += len(todo)
-        return [cache[key(z, lt)] for z, lt in points]
+                v = _to_values(np.array(k[2:]), nominal)
+                vals += [{**v, **QUIET, LATENCY: k[1] * dtp, "imu_gyro_noise_dps": g}
+                         for g in ens]
+            outs = rp.run_many(vals)
+            m = len(ens)
+            for i, k in enumerate(todo):
+                cache[k] = residuals(rec, mean_run(outs[i * m:(i + 1) * m]))
+            count[0] += len(vals)
+        return [cache[key(z, lt, ens)] for z, lt in points]
 
     def cost(z: np.ndarray, lat: int) -> float:
         r = batch([(z, lat)])[0]
@@ -193,58 +254,66 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
         """Residuals at (z, lat), their forward-difference Jacobian and the residuals at the
         latency's neighbours, in one batch."""
         nb = [lt for lt in (lat - 1, lat + 1) if lt >= 0]
-        pts = [(z, lat)] + [(z + FD_STEP * eye[i], lat) for i in range(n_par)] + \
+        pts = [(z, lat)] + [(z + FD_STEP[i] * eye[i], lat) for i in range(n_par)] + \
             [(z, lt) for lt in nb]
         rs = batch(pts)
         r = rs[0]
-        J = np.column_stack([(rs[1 + i] - r) / FD_STEP for i in range(n_par)])
+        J = np.column_stack([(rs[1 + i] - r) / FD_STEP[i] for i in range(n_par)])
         return r, J, dict(zip(nb, rs[1 + n_par:], strict=True))
+
+    def step(z: np.ndarray, J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
+        H = J.T @ J
+        dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -J.T @ r)
+        dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
+        return np.clip(z + dz, lo, hi)
 
     # Levenberg-Marquardt: each iteration one batch for the Jacobian (and the latency's
     # neighbours at the same robot), one for the candidate steps (several damping factors
-    # at this latency, the Gauss-Newton step from each neighbour's residual at its own):
-    # the best of them all is taken, the latency moving with the body's scale it trades
-    # against; converged when none is better or the gain is below REL_TOL.
+    # at this latency, and the Gauss-Newton step from the better neighbour's residual at
+    # that latency): the best of them all is taken, the latency moving with the body's
+    # scale it trades against; converged when none is better or the gain is below REL_TOL.
     r, J, nbr = around(z, lat)
     for it in range(max_iterations):
         c0 = float(r @ r)
         for lt, rn in nbr.items():
             profile[lt] = min(profile.get(lt, math.inf), float(rn @ rn))
-        H = J.T @ J
-        D = np.diag(np.diag(H) + 1e-9)
-        cands: list[tuple[np.ndarray, int]] = []
-
-        def step(rr: np.ndarray, lam: float) -> np.ndarray:
-            dz = np.linalg.solve(H + lam * D, -J.T @ rr)
-            dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
-            return np.clip(z + dz, lo, hi)
-
-        for lam in LAMBDAS:
-            cands.append((step(r, lam), lat))
-        for lt, rn in nbr.items():
-            cands.append((z, lt))
-            cands.append((step(rn, LAMBDAS[0]), lt))
+        cands = [(step(z, J, r, lam), lat) for lam in LAMBDAS]
+        if nbr:
+            lt, rn = min(nbr.items(), key=lambda kv: float(kv[1] @ kv[1]))
+            cands += [(z, lt), (step(z, J, rn, LAMBDAS[0]), lt)]
         costs = [float(x @ x) for x in batch(cands)]
+        if min(costs) >= c0:        # none better: shorter and more damped steps once more
+            dz = cands[0][0] - z
+            more = [(np.clip(z + f * dz, lo, hi), lat) for f in (0.5, 0.25)] + \
+                [(step(z, J, r, lam), lat) for lam in (10.0, 100.0)]
+            cands += more
+            costs += [float(x @ x) for x in batch(more)]
         best = int(np.argmin(costs))
         c1 = costs[best]
-        progress(f"  iteration {it + 1}: cost {min(c0, c1):.4g} at "
-                 f"{(cands[best][1] if c1 < c0 else lat) * dtp * 1e3:.0f} ms; "
-                 + show(cands[best][0] if c1 < c0 else z))
+        zb, lb = cands[best] if c1 < c0 else (z, lat)
+        progress(f"  iteration {it + 1}: cost {min(c0, c1):.4g} at {lb * dtp * 1e3:.0f} ms; "
+                 + show(zb))
         if c1 >= c0:
             break
-        z, lat = cands[best]
+        z, lat = zb, lb
         r, J, nbr = around(z, lat)
         if c0 - c1 < REL_TOL * c0:
             break
     profile[lat] = float(r @ r)
     for lt, rn in nbr.items():          # the latency's curvature at the final robot
         profile[lt] = float(rn @ rn)
-    # Gauss-Newton covariance from the forward-difference Jacobian at the optimum
+    # Gauss-Newton covariance from the forward-difference Jacobian at the optimum, plus the
+    # chaos's: the cost's spread over other ensembles at the optimum, sigma_S, moves the
+    # minimum where the fit's parabola rises by about that, Cov_chaos = sigma_S (J^T J)^-1
     n_res = len(r)
     s2 = float(r @ r) / max(1, n_res - n_par)
     s2 *= _neff_ratio(r, len(COST))
+    others = [tuple(g + ROUGH_SHIFT * (j + 1) for g in ENSEMBLE) for j in range(2)]
+    spread = [float(r @ r)] + [float(x @ x) for e in others for x in batch([(z, lat)], e)]
+    sigma_s = float(np.std(spread, ddof=1))
+    progress(f"cost over other ensembles at the optimum: {', '.join(f'{c:.4g}' for c in spread)}")
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        cov = TO_LOG @ ((s2 + sigma_s) * np.linalg.inv(J.T @ J)) @ TO_LOG.T
     except np.linalg.LinAlgError:
         cov = np.full((n_par, n_par), np.inf)
     values = _to_values(z, nominal)
@@ -255,7 +324,7 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     values[LATENCY] = lat * dtp
     curv = (profile[lat - 1] + profile[lat + 1] - 2 * profile[lat]) / dtp ** 2 \
         if lat >= 1 else math.nan
-    sigma[LATENCY] = math.sqrt(2 * s2 / curv) if curv > 0 else math.inf
+    sigma[LATENCY] = math.sqrt((2 * s2 + sigma_s) / curv) if curv > 0 else math.inf
     return Identified(values, sigma, {n: float(nominal[n]) for n in (*FREE, LATENCY)},
                       float(r @ r), cost_nominal, count[0], time.perf_counter() - t_start,
                       {k * dtp: v for k, v in sorted(profile.items()) if math.isfinite(v)})
