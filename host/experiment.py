@@ -5,7 +5,8 @@ The sequence (``schedule``, robot seconds from its start, 26 s; ``scale`` stretc
 
 - still (the speed integrator settles on the IMU's pitch bias);
 - speed steps +-0.15 m/s: the lean needed to accelerate gives the pendulum's effective
-  length (com_height and body_iyy together), the wheels' load the mass and friction;
+  length (com_height and body_iyy / body_mass together); the mass and the friction show
+  only in the servos' load error, about an encoder tick (hil/identify.py's docstring);
 - a speed chirp 0.3 -> 2.5 Hz, 0.06 m/s: the phase of the loop (actuation latency, the
   servo's velocity response);
 - yaw-rate steps +-0.6 rad/s: the servos' response without the pendulum;

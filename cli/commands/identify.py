@@ -3,8 +3,8 @@ a `balbot experiment` recording (hil/identify.py): com_height, body_mass, body_i
 viscous_friction, imu_pitch_bias_deg, the servos' velocity response (velocity_i_gain) and
 actuation_latency, fitted so the CasADi plant `balbot sim` runs reproduces the recording in
 closed loop. Prints each value with its 1-sigma uncertainty; writes them as a plant file
-([plant] table) for `balbot sim / emulate / sweep / replay --plant-file`. Takes minutes: a
-few dozen replays of the run."""
+([plant] table) for `balbot sim / emulate / sweep / replay --plant-file`. Takes minutes:
+a few hundred replays of the run, side by side on the cores."""
 
 from __future__ import annotations
 

@@ -1,7 +1,9 @@
 """Issue 20's identification figures on the CI case (tests/hil/ident_case.py):
 identify_s (wall time of `balbot identify` on the experiment's recording),
 identify_max_rel_error (the largest |identified / hidden - 1| of com_height, body_mass,
-body_iyy, viscous_friction), replay_rms_pitch_deg (replay with the identified robot)."""
+body_iyy, viscous_friction: the friction dominates it, not identified by this experiment,
+hil/identify.py), the body's alone, the friction's and the servo gain's,
+replay_rms_pitch_deg (replay with the identified robot)."""
 
 from __future__ import annotations
 
@@ -30,6 +32,11 @@ def run() -> dict[str, float]:
     return {"identify_s": round(wall, 1),
             "identify_max_rel_error": round(max(err[n] for n in (
                 "com_height", "body_mass", "body_iyy", "viscous_friction")), 4),
+            "identify_body_rel_error": round(max(err[n] for n in (
+                "com_height", "body_mass", "body_iyy")), 4),
+            "identify_friction_rel_error": round(err["viscous_friction"], 4),
+            "identify_velocity_i_gain_rel_error": round(err["velocity_i_gain"], 4),
+            "identify_replays": ident["replays"],
             "identify_latency_error_ms": round(1e3 * err["actuation_latency"], 2),
             "replay_rms_pitch_deg": round(fitted["rms_pitch_deg"], 4),
             "replay_rms_v_cm_per_s": round(fitted["rms_v_cm_per_s"], 3),
