@@ -39,13 +39,14 @@ Python loop shared). The actuation latency moves the plant's goals by whole plan
 (1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's robot first,
 then its two neighbours each iteration, a step taken at the better one when that is best.
 
-Uncertainty. Gauss-Newton: ``Cov = s^2 (J^T J)^-1`` at the optimum, ``s^2`` the residual
-variance ``S / (N - n)``, times ``N / N_eff`` because the residuals of neighbouring periods
-are correlated (``N_eff`` from the residuals' integrated autocorrelation), plus the chaos's
-share, ``sigma_S (J^T J)^-1`` with ``sigma_S`` the cost's spread over two other ensembles
-at the optimum (the minimum moves where the fit's parabola rises by about that); the
-latency's from the cost's curvature over its neighbours, ``(2 s^2 + sigma_S) / S''``. An
-estimate: the recording is itself one draw of the chaos, which no replay averages out.
+Uncertainty. By draws: the recording is one draw of the IMU's noise and of the chaos above,
+which no replay averages out. Replays of the found robot with the noise, each its own draw
+(UNCERTAINTY_SEEDS), deviate from the model's expected run (the fit's) by ``e_k`` as such a
+recording would; each would move the least-squares fit by ``d_k = -(J^T J)^-1 J^T e_k``
+(the Jacobian at the optimum), and ``Cov = mean(d_k d_k^T)`` (six draws: a rough figure,
+good to a factor of ~1.5). The latency's from the cost's curvature over its neighbours,
+``2 s^2 / S''``, ``s^2 = S / (N - n)`` times ``N / N_eff`` (the residuals of neighbouring
+periods are correlated: ``N_eff`` from their integrated autocorrelation).
 
 What is identifiable, and why (the experiment, host/experiment.py, is built for it).
 The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
@@ -117,7 +118,7 @@ QUIET = {"imu_gyro_noise_dps": 0.0, "imu_acc_noise_ug": 0.0, "imu_gyro_bias_walk
 #: loop with gear play is chaotic (a change of 1e-9 in the body mass moves the cost by 10 %),
 #: so one replay is one draw of it; the members' mean is the model's expected run.
 ENSEMBLE = (0.0, 1e-4, 2e-4)
-ROUGH_SHIFT = 3e-4      # the other ensembles the cost's roughness is measured with
+UNCERTAINTY_SEEDS = (1, 2, 3, 4, 5, 6)     # noisy replays of the fit, for its covariance
 
 
 @dataclass
@@ -302,18 +303,19 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     profile[lat] = float(r @ r)
     for lt, rn in nbr.items():          # the latency's curvature at the final robot
         profile[lt] = float(rn @ rn)
-    # Gauss-Newton covariance from the forward-difference Jacobian at the optimum, plus the
-    # chaos's: the cost's spread over other ensembles at the optimum, sigma_S, moves the
-    # minimum where the fit's parabola rises by about that, Cov_chaos = sigma_S (J^T J)^-1
+    # The covariance by draws: replays of the found robot with the IMU's noise, each its
+    # own draw (UNCERTAINTY_SEEDS), deviate from the model's expected run as a recording
+    # of it would (its noise and the chaos); each deviation e_k moves the least-squares
+    # fit by d_k = -(J^T J)^-1 J^T e_k, and Cov = mean of d_k d_k^T.
+    vals = {**_to_values(z, nominal), LATENCY: lat * dtp}
+    draws = rp.run_many([vals] * len(UNCERTAINTY_SEEDS), seeds=list(UNCERTAINTY_SEEDS))
+    count[0] += len(draws)
     n_res = len(r)
     s2 = float(r @ r) / max(1, n_res - n_par)
-    s2 *= _neff_ratio(r, len(COST))
-    others = [tuple(g + ROUGH_SHIFT * (j + 1) for g in ENSEMBLE) for j in range(2)]
-    spread = [float(r @ r)] + [float(x @ x) for e in others for x in batch([(z, lat)], e)]
-    sigma_s = float(np.std(spread, ddof=1))
-    progress(f"cost over other ensembles at the optimum: {', '.join(f'{c:.4g}' for c in spread)}")
     try:
-        cov = TO_LOG @ ((s2 + sigma_s) * np.linalg.inv(J.T @ J)) @ TO_LOG.T
+        Jp = np.linalg.solve(J.T @ J, J.T)
+        d = np.array([-Jp @ (residuals(rec, o) - r) for o in draws])
+        cov = TO_LOG @ (d.T @ d / len(d)) @ TO_LOG.T
     except np.linalg.LinAlgError:
         cov = np.full((n_par, n_par), np.inf)
     values = _to_values(z, nominal)
@@ -324,7 +326,8 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     values[LATENCY] = lat * dtp
     curv = (profile[lat - 1] + profile[lat + 1] - 2 * profile[lat]) / dtp ** 2 \
         if lat >= 1 else math.nan
-    sigma[LATENCY] = math.sqrt((2 * s2 + sigma_s) / curv) if curv > 0 else math.inf
+    sigma[LATENCY] = math.sqrt(2 * s2 * _neff_ratio(r, len(COST)) / curv) if curv > 0 \
+        else math.inf
     return Identified(values, sigma, {n: float(nominal[n]) for n in (*FREE, LATENCY)},
                       float(r @ r), cost_nominal, count[0], time.perf_counter() - t_start,
                       {k * dtp: v for k, v in sorted(profile.items()) if math.isfinite(v)})

@@ -254,11 +254,13 @@ class Replayer:
         return self.run_many([values or {}], until=until)[0]
 
     def run_many(self, many: list[dict[str, float]], *, until: int | None = None,
-                 threads: int = 2) -> list[dict[str, np.ndarray]]:
+                 threads: int = 2, seeds: list[int] | None = None
+                 ) -> list[dict[str, np.ndarray]]:
         """``run`` of each plant in ``many`` (any latencies), side by side: one mapped call
         per control period for all of them (casadi ``map`` over ``threads`` threads), so a
         Jacobian's replays cost about one replay's Python loop, spread over the cores. Each
-        result is the one ``run`` gives alone (the same noise)."""
+        result is the one ``run`` gives alone (the same noise: ``seeds``, one per plant,
+        give each its own draw instead)."""
         robots = [self.robot(dict(v)) for v in many]
         m = len(robots)
         dtp, sub, T = self.dtp, self.sub, self.T
@@ -277,9 +279,11 @@ class Replayer:
         n_pre = int(round(PREROLL_S / T))
         d = np.column_stack([plant_inputs(r) for r in robots])
         x = np.column_stack([initial_state(r) for r in robots])
-        rng = np.random.default_rng(self.seed)
-        walk_rng = np.random.default_rng([self.seed, 0x77616C6B])
-        walk = np.zeros(imu.NWALK)
+        seeds = [self.seed] * m if seeds is None else list(seeds)
+        draws = list(dict.fromkeys(seeds))      # one noise draw per distinct seed
+        rngs = [(np.random.default_rng(sd), np.random.default_rng([sd, 0x77616C6B]),
+                 np.zeros(imu.NWALK)) for sd in draws]
+        col_draw = [draws.index(sd) for sd in seeds]
         state = np.zeros((len(ctl.STATE), m))
         kz = self.nominal["knee_zero_ticks"]
         u_rest = np.tile(np.array([[0.0], [0.0], [kz], [kz]]), (1, m))
@@ -290,11 +294,11 @@ class Replayer:
         cols = np.arange(m)
         u_applied = u_rest
         ticks_prev = np.zeros((2, m))
-        white0 = rng.standard_normal(imu.NWHITE)
+        white0 = [g.standard_normal(imu.NWHITE) for g, _w, _z in rngs]
         cimu, imu_out, acc_out = [], [], []
         for i, r in enumerate(robots):
-            a, g = imu_raw(x[:, i], u_applied[:, i], d[:, i], np.concatenate([white0, walk]),
-                           p[:, i])
+            a, g = imu_raw(x[:, i], u_applied[:, i], d[:, i],
+                           np.concatenate([white0[col_draw[i]], rngs[col_draw[i]][2]]), p[:, i])
             c_n, rpy, gd, words = cimu_step(imu.cimu_settled_state(r, pitch=0.0), a, g, 0.0,
                                             p[:, i])
             cimu.append(np.array(c_n).ravel())
@@ -331,12 +335,17 @@ class Replayer:
                 if t_us >= t_imu_us:
                     flag[i], dts[i] = 1.0, (t_us - last_imu_us) * 1e-6
                     last_imu_us, t_imu_us = t_us, t_imu_us + imu_us
-            nz = np.empty((imu.NRAW_NOISE, sub))
-            nz[:imu.NWHITE] = rng.standard_normal((imu.NWHITE, sub))
-            for i in range(sub):
-                if flag[i]:
-                    walk += np.sqrt(dts[i]) * walk_rng.standard_normal(imu.NWALK)
-                nz[imu.NWHITE:, i] = walk
+            nzs = []
+            for rng, walk_rng, walk in rngs:
+                nz = np.empty((imu.NRAW_NOISE, sub))
+                nz[:imu.NWHITE] = rng.standard_normal((imu.NWHITE, sub))
+                for i in range(sub):
+                    if flag[i]:
+                        walk += np.sqrt(dts[i]) * walk_rng.standard_normal(imu.NWALK)
+                    nz[imu.NWHITE:, i] = walk
+                nzs.append(nz)
+            nz_all = np.tile(nzs[0], (1, m)) if len(nzs) == 1 else \
+                np.hstack([nzs[c] for c in col_draw])
             u_applied = np.column_stack([hist[-1 - delays[i]][:, i] for i in cols])
             u_next = np.column_stack([hist[-delays[i]][:, i] if delays[i] else u_rest[:, i]
                                       for i in cols])
@@ -344,7 +353,7 @@ class Replayer:
                          np.full((1, m), float(k == 0)), u_applied, u_next,
                          np.tile(np.array(cmd).reshape(-1, 1), (1, m)), d,
                          np.tile(flag.reshape(-1, 1), (1, m)),
-                         np.tile(dts.reshape(-1, 1), (1, m)), np.tile(nz, (1, m)), p,
+                         np.tile(dts.reshape(-1, 1), (1, m)), nz_all, p,
                          params_m, lat_in.reshape(1, -1).astype(float),
                          (delays == 0).reshape(1, -1).astype(float))
             x, cimu, imu_out, acc_out, state, ticks_prev, goal, tel, tr = (
