@@ -457,6 +457,10 @@ MUTATIONS: list[Mutation] = [
              "abs(tel[\"pitch\"]) > tilt or", "abs(tel[\"pitch\"]) > 10 * tilt or",
              ("tests/host/test_experiment.py::test_a_fault_tilt_or_mode_change_stops_it",),
              "issue 20: the experiment stops on a tilt beyond --max-tilt-deg (25 > 20 deg)"),
+    Mutation("replay-many-one-delay", "hil/replay.py",
+             "hist[-1 - delays[i]][:, i] for i in cols", "hist[-1 - delays[0]][:, i] for i in cols",
+             ("tests/hil/test_replay_many.py::test_side_by_side_is_alone",),
+             "issue 20: plants replayed side by side each keep their own latency"),
 ]
 
 
