@@ -46,7 +46,9 @@ recording would; each would move the least-squares fit by ``d_k = -(J^T J)^-1 J^
 (the Jacobian at the optimum), and ``Cov = mean(d_k d_k^T)`` (six draws: a rough figure,
 good to a factor of ~1.5). The latency's from the cost's curvature over its neighbours,
 ``2 s^2 / S''``, ``s^2 = S / (N - n)`` times ``N / N_eff`` (the residuals of neighbouring
-periods are correlated: ``N_eff`` from their integrated autocorrelation).
+periods are correlated: ``N_eff`` from their integrated autocorrelation). Neither covers
+what the model does not have of the robot: on the CI case the friction comes out 55-62 %
+off with a printed 3 %, the servo gain 5-8 % off with a printed 1.5 % (below).
 
 What is identifiable, and why (the experiment, host/experiment.py, is built for it).
 The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
