@@ -14,14 +14,15 @@ it in a way the parameters explain when they are not.
 
 The replay's noise. A replay with the IMU's noise is a second, independent draw of it; the
 replays here are noise-free (QUIET), so the residual holds the recording's noise alone
-(on the CI case the cost at the hidden robot drops from 8700 to 6700, and robot.toml's
-friction x0.7 no longer beats the true one). But the closed loop with quantised sensors
+(on the CI case the cost at the hidden robot drops from 8700 to 6700, and its friction
+x0.7 no longer fits better than its own). But the closed loop with quantised sensors
 and the gears' play is chaotic: a change of 1e-9 in the body mass moves a replay by up to
 0.1 deg of pitch and 1 cm/s later in the run (most in the yaw steps) and its cost by up to
 +-15 %, as much as 10 % on the body's scale does. Each point's replay is therefore the mean
 of ENSEMBLE members (a thousandth of the gyro's noise, enough to flip a few roundings): the
-model's expected run, whose cost is smooth enough to fit (its minimum at the hidden robot
-on the CI case; +-5 % on the body's scale still only ~+5 %).
+model's expected run, whose cost is smooth enough to fit (on the CI case the hidden robot
+is the lowest of +-5 and 10 % on the body's scale and x0.7, x1.4 on the friction, though
+by only ~5 % at +-5 %).
 
 The cost. With ``y_c(k; theta)`` the replay's and ``r_c(k)`` the recording's column ``c``
 at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient)::
@@ -46,9 +47,10 @@ recording would; each would move the least-squares fit by ``d_k = -(J^T J)^-1 J^
 (the Jacobian at the optimum), and ``Cov = mean(d_k d_k^T)`` (six draws: a rough figure,
 good to a factor of ~1.5). The latency's from the cost's curvature over its neighbours,
 ``2 s^2 / S''``, ``s^2 = S / (N - n)`` times ``N / N_eff`` (the residuals of neighbouring
-periods are correlated: ``N_eff`` from their integrated autocorrelation). Neither covers
-what the model does not have of the robot: on the CI case the friction comes out 55-62 %
-off with a printed 3 %, the servo gain 5-8 % off with a printed 1.5 % (below).
+periods are correlated: ``N_eff`` from their integrated autocorrelation). Both are
+linearised, and along the friction and the servo gain the cost is flat and rough (on the
+CI case the fit's cost 5984, the hidden robot's 6018 with the same ensemble): there they
+come out 55-62 % and 5-8 % off with a printed 3 % and 1.5 %.
 
 What is identifiable, and why (the experiment, host/experiment.py, is built for it).
 The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
@@ -66,7 +68,7 @@ equation (per unit of the body's mass) has the coefficients ``I_yy/m + (L + R)^2
   velocity error of about a unit and a tick; the fit's weakest coordinate.
 - ``viscous_friction``: acts on the wheel-to-body rotation the servos prescribe, so it is
   seen only in that same servo error, and there beside the load of the body; on the CI
-  case not identified (a factor 2 moves the cost less than the chaos does).
+  case not identified (x0.7 or x1.4 moves the cost about as much as the chaos does).
 - ``velocity_i_gain``, the servos' effective velocity response: how fast that load error is
   cleared; the register value the firmware writes is known (robot.toml), so on a real
   robot this is the response that value gives (the servo's own filters, the motor's

@@ -52,8 +52,9 @@ def test_identify_recovers_the_hidden_robot(run: dict) -> None:
     # below) and the servo's velocity response (found 5.4-7.8 % off) act on the wheel-to-body
     # rotation the stiff velocity servos prescribe, so this experiment sees them only in the
     # servos' load error (about an encoder tick), where they trade against each other and
-    # against whatever the replay does not model of the emulator's servo bus; reading the
-    # servos' Present Current would separate them (hil/identify.py). Asserted: the gain
+    # the replay's chaos is as large (the fit's cost on one recording: 5984, the hidden
+    # robot's 6018); reading the servos' Present Current would separate them
+    # (hil/identify.py). Asserted: the gain
     # within 12 %; the friction not (the replay's figures below hold without it).
     assert err["velocity_i_gain"] <= 0.12, values
     # every value printed with a finite uncertainty; the file is a plant file of them
