@@ -50,7 +50,7 @@ good to a factor of ~1.5). The latency's from the cost's curvature over its neig
 periods are correlated: ``N_eff`` from their integrated autocorrelation). Both are
 linearised, and along the friction and the servo gain the cost is flat and rough (on the
 CI case the fit's cost 5984, the hidden robot's 6018 with the same ensemble): there they
-come out 55-62 % and 4-8 % off with a printed 3 % and 1.5 %.
+come out 55-62 % and 4-10 % off with a printed 3 % and 1.5 %.
 
 What is identifiable, and why (the experiment, host/experiment.py, is built for it).
 The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
