@@ -12,6 +12,18 @@ IMU filter) free at its start; the closed loop is stable, so a single shooting i
 over the whole run stays near the recording when the parameters are right and drifts from
 it in a way the parameters explain when they are not.
 
+The replay's noise. A replay with the IMU's noise is a second, independent draw of it; the
+replays here are noise-free (QUIET), so the residual holds the recording's noise alone
+(on the CI case the cost at the hidden robot drops from 8700 to 6700, and its friction
+x0.7 no longer fits better than its own). But the closed loop with quantised sensors
+and the gears' play is chaotic: a change of 1e-9 in the body mass moves a replay by up to
+0.1 deg of pitch and 1 cm/s later in the run (most in the yaw steps) and its cost by up to
++-15 %, as much as 10 % on the body's scale does. Each point's replay is therefore the mean
+of ENSEMBLE members (a thousandth of the gyro's noise, enough to flip a few roundings): the
+model's expected run, whose cost is smooth enough to fit (on the CI case the hidden robot
+is the lowest of +-5 and 10 % on the body's scale and x0.7, x1.4 on the friction, though
+by only ~5 % at +-5 %).
+
 The cost. With ``y_c(k; theta)`` the replay's and ``r_c(k)`` the recording's column ``c``
 at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient)::
 
@@ -19,36 +31,58 @@ at control period ``k``, after ``BURN_IN_S`` (the replay's own start transient):
 
 over ``c`` in COST (pitch, pitch rate, speed, yaw rate, both wheel goals), ``sigma_c`` each
 column's scale (SCALES: roughly what sensor noise leaves between two runs of the same robot),
-minimised by Levenberg-Marquardt on ``log(value / robot.toml's)`` (the IMU bias in
-degrees), the Jacobian by forward differences (a replay per parameter, FD_STEP: the
-quantised sensors make the cost rough below ~1 %) once and then by Broyden's rank-one
-updates (a replay per iteration). The actuation latency moves the plant's goals by whole
-plant steps (1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's
-robot first, then, each time the fit has converged, its two neighbours, moving while one
-is better.
+minimised by Levenberg-Marquardt on coordinates ``z`` (TO_LOG: logs of the values over
+robot.toml's, the IMU bias in degrees; body_mass and body_iyy as the body's scale and their
+ratio), the Jacobian by forward differences each iteration (FD_STEP: wide on the weak
+coordinates, where the cost is rough at the percent level), every replay of an iteration
+side by side in one mapped call per control period (Replayer.run_many: both cores, the
+Python loop shared). The actuation latency moves the plant's goals by whole plant steps
+(1 ms at 1 kHz), so it is not differentiable: a coarse grid at robot.toml's robot first,
+then its two neighbours each iteration, a step taken at the better one when that is best.
 
-Uncertainty. Gauss-Newton: ``Cov = s^2 (J^T J)^-1`` at the optimum, ``s^2`` the residual
-variance ``S / (N - n)``, times ``N / N_eff`` because the residuals of neighbouring periods
-are correlated (``N_eff`` from the residuals' integrated autocorrelation); the latency's from
-the cost's curvature over its grid, ``2 s^2 / S''``.
+Uncertainty. By draws: the recording is one draw of the IMU's noise and of the chaos above,
+which no replay averages out. Replays of the found robot with the noise, each its own draw
+(UNCERTAINTY_SEEDS), deviate from the model's expected run (the fit's) by ``e_k`` as such a
+recording would; each would move the least-squares fit by ``d_k = -(J^T J)^-1 J^T e_k``
+(the Jacobian at the optimum), and ``Cov = mean(d_k d_k^T)`` (six draws: a rough figure,
+good to a factor of ~1.5). The latency's from the cost's curvature over its neighbours,
+``2 s^2 / S''``, ``s^2 = S / (N - n)`` times ``N / N_eff`` (the residuals of neighbouring
+periods are correlated: ``N_eff`` from their integrated autocorrelation). Both are
+linearised, and along the friction and the servo gain the cost is flat and rough (on the
+CI case the fit's cost 5984, the hidden robot's 6018 with the same ensemble): there they
+come out 55-62 % and 4-10 % off with a printed 3 % and 1.5 %.
 
-What is identifiable, and why (the experiment, host/experiment.py, is built for it):
+What is identifiable, and why (the experiment, host/experiment.py, is built for it).
+The wheels are velocity-mode servos with a stiff loop: Velocity P Gain 2000 is 15.6 PWM per
+0.229 rev/min, ~0.1 N m per unit of velocity error, and the I gain clears that error in
+~60 ms, so the wheels follow their goals to about one unit of Present Velocity and one
+encoder tick. With the wheel's rotation relative to the body prescribed so, the pitch's
+equation (per unit of the body's mass) has the coefficients ``I_yy/m + (L + R)^2``,
+``L R + R^2`` and ``g L``, plus the wheels' known inertia (~2 % of the total):
 
-- ``com_height`` and ``body_iyy``: accelerating needs a lean; the pendulum's response to the
-  wheel's acceleration depends on ``m L / (I_yy + m L^2)`` alone, one number for two. The
-  knee move changes L by a known amount (the leg geometry), giving a second such number;
-  the two separate L and I_yy.
-- ``body_mass``: the pendulum's response does not see the mass alone, but the wheels carry
-  it: the servos' velocity error under the load (their finite P/I gains, the motor's
-  torque-speed line) and the friction-to-inertia balance on the speed steps.
-- ``viscous_friction``: the wheel-to-body torque proportional to their relative speed,
-  largest in the steady parts of the speed steps and the yaw steps.
-- ``velocity_i_gain`` (the servo's effective velocity response): the yaw steps load the
-  servos without the pendulum; the chirp's phase.
-- ``actuation_latency``: the chirp's phase at its higher frequencies and the balance loop's
-  ringing.
+- ``com_height`` L and the ratio ``body_iyy / body_mass``: the lean needed to accelerate
+  and the pendulum's ringing; the knee move changes L by a known amount (the leg
+  geometry), which separates L from the ratio. Well determined.
+- ``body_mass`` with ``body_iyy`` at their ratio (the body's scale): a near-symmetry of the
+  pendulum, seen only through the wheels' known inertia and the servos' load, i.e. their
+  velocity error of about a unit and a tick; the fit's weakest coordinate.
+- ``viscous_friction``: acts on the wheel-to-body rotation the servos prescribe, so it is
+  seen only in that same servo error, and there beside the load of the body; on the CI
+  case not identified (x0.7 or x1.4 moves the cost about as much as the chaos does).
+- ``velocity_i_gain``, the servos' effective velocity response: how fast that load error is
+  cleared; the register value the firmware writes is known (robot.toml), so on a real
+  robot this is the response that value gives (the servo's own filters, the motor's
+  constants), fitted as that gain.
+- ``actuation_latency``: the chirp's phase and the balance loop's ringing: exact.
 - ``imu_pitch_bias_deg``: the robot balances with its CoM over the axle, so the pitch it
   reports while standing still is the bias (and the speed integrator's offset follows it).
+
+What would break the body's scale symmetry (not done): the servos' Present Current (126)
+or Present PWM (124) read with Present Velocity and Position (the same sync read, 4 bytes
+more per servo) and sent in the telemetry at the control rate: the torque itself, so the
+mass and the friction directly; a speed step that reaches the PWM limit (the acceleration
+it then reaches is the absolute torque over the absolute inertia), unsafe while balancing;
+or a known payload (payload_overrides: a second known change of the body).
 """
 
 from __future__ import annotations
@@ -76,10 +110,19 @@ COST = tuple(SCALES)
 BURN_IN_S = 0.5
 #: Forward-difference step on log(value) (3 %): the replay's quantised sensors make the cost
 #: rough below ~1 %, so the Jacobian is a secant over that scale.
-FD_STEP = 0.03
+FD_STEP = np.array([0.03, 0.1, 0.05, 0.15, 0.03, 0.05])
 MAX_STEP = 0.3          # at most 30 % (0.3 deg of bias) per iteration
 REL_TOL = 2e-3          # stop when an iteration gains less than this of the cost
-VALLEY_STEPS = (0.08, 0.16, 0.32)   # along a weak direction, in log(value)
+LAMBDAS = (1e-3, 3e-2, 1.0)     # Levenberg-Marquardt damping factors tried each iteration
+#: The replays are noise-free (the model's expected run): the recording's noise alone is
+#: left in the residual, not a second, independent realisation of it.
+QUIET = {"imu_gyro_noise_dps": 0.0, "imu_acc_noise_ug": 0.0, "imu_gyro_bias_walk_dps_rts": 0.0}
+#: Each point's replay is the mean of these members (gyro noise, deg/s: the first quiet, the
+#: others a thousandth of the chip's, enough to flip a few roundings): the quantised closed
+#: loop with gear play is chaotic (a change of 1e-9 in the body mass moves the cost by 10 %),
+#: so one replay is one draw of it; the members' mean is the model's expected run.
+ENSEMBLE = (0.0, 1e-4, 2e-4)
+UNCERTAINTY_SEEDS = (1, 2, 3, 4, 5, 6)     # noisy replays of the fit, for its covariance
 
 
 @dataclass
@@ -112,8 +155,29 @@ def residuals(rec: Recording, out: dict[str, np.ndarray]) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def mean_run(outs: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    """The members' mean (COST columns), as long as the longest (a fallen member left out
+    where it is missing)."""
+    n = max(len(o["pitch"]) for o in outs)
+    out = {}
+    for c in COST:
+        a = np.full((len(outs), n), np.nan)
+        for i, o in enumerate(outs):
+            a[i, :len(o[c])] = o[c]
+        out[c] = np.nanmean(a, axis=0)
+    return out
+
+
+#: The fitted coordinates z -> log(value / robot.toml's) (the bias: degrees): the body's
+#: scale z[1] moves body_mass and body_iyy together (the pendulum's near-symmetry: the
+#: pendulum sees their ratio, only the servos' load the scale), z[2] their ratio alone.
+TO_LOG = np.eye(len(FREE))
+TO_LOG[FREE.index("body_iyy"), FREE.index("body_mass")] = 1.0
+
+
 def _to_values(z: np.ndarray, nominal: Robot) -> dict[str, float]:
-    return {n: (float(z[i]) if n in ADDITIVE else float(nominal[n] * math.exp(z[i])))
+    lz = TO_LOG @ z
+    return {n: (float(lz[i]) if n in ADDITIVE else float(nominal[n] * math.exp(lz[i])))
             for i, n in enumerate(FREE)}
 
 
@@ -146,137 +210,116 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     count = [0]
     cache: dict[tuple, np.ndarray] = {}
 
-    def res_at(z: np.ndarray, lat_steps: int) -> np.ndarray:
-        key = (lat_steps, *np.round(z, 12))
-        if key not in cache:
-            vals = _to_values(z, nominal)
-            vals[LATENCY] = lat_steps * dtp
-            cache[key] = residuals(rec, rp.run(vals))
-            count[0] += 1
-        return cache[key]
+    def key(z: np.ndarray, lat: int, ens: tuple[float, ...]) -> tuple:
+        return (ens, lat, *np.round(z, 12))
+
+    def batch(points: list[tuple[np.ndarray, int]], ens: tuple[float, ...] = ENSEMBLE
+              ) -> list[np.ndarray]:
+        """The residuals at each (z, latency steps), the new ones replayed side by side."""
+        todo = list(dict.fromkeys(key(z, lt, ens) for z, lt in points
+                                  if key(z, lt, ens) not in cache))
+        if todo:
+            vals = []
+            for k in todo:
+                v = _to_values(np.array(k[2:]), nominal)
+                vals += [{**v, **QUIET, LATENCY: k[1] * dtp, "imu_gyro_noise_dps": g}
+                         for g in ens]
+            outs = rp.run_many(vals)
+            m = len(ens)
+            for i, k in enumerate(todo):
+                cache[k] = residuals(rec, mean_run(outs[i * m:(i + 1) * m]))
+            count[0] += len(vals)
+        return [cache[key(z, lt, ens)] for z, lt in points]
 
     def cost(z: np.ndarray, lat: int) -> float:
-        return float(np.sum(res_at(z, lat) ** 2))
+        r = batch([(z, lat)])[0]
+        return float(r @ r)
 
-    z = np.zeros(len(FREE))
+    def show(z: np.ndarray) -> str:
+        return ", ".join(f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items())
+
+    n_par = len(FREE)
+    z = np.zeros(n_par)
     z[FREE.index("imu_pitch_bias_deg")] = nominal["imu_pitch_bias_deg"]
     lat0 = int(round(nominal[LATENCY] / dtp))
-    cost_nominal = cost(z, lat0)
+    # the latency, coarse, at the nominal robot
+    grid = sorted({lat0, *range(3, 24, 5)})
+    profile = {lt: float(r @ r) for lt, r in zip(grid, batch([(z, lt) for lt in grid]),
+                                                  strict=True)}
+    cost_nominal = profile[lat0]
     progress(f"nominal robot: cost {cost_nominal:.4g}")
-    # the latency, coarse then fine, at the nominal robot
-    profile = {lat0: cost_nominal}
-    for lat in range(3, 24, 5):
-        profile[lat] = cost(z, lat)
     lat = min(profile, key=profile.get)
     progress(f"latency (coarse): {lat * dtp * 1e3:.0f} ms")
 
     lo = np.array([-20.0 if n in ADDITIVE else math.log(0.2) for n in FREE])
     hi = np.array([20.0 if n in ADDITIVE else math.log(5.0) for n in FREE])
+    eye = np.eye(n_par)
 
-    def jacobian(z: np.ndarray, lat: int, r: np.ndarray) -> np.ndarray:
-        J = np.empty((len(r), len(FREE)))
-        for i in range(len(FREE)):
-            zz = z.copy()
-            zz[i] += FD_STEP
-            J[:, i] = (res_at(zz, lat) - r) / FD_STEP
-        return J
+    def around(z: np.ndarray, lat: int) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+        """Residuals at (z, lat), their forward-difference Jacobian and the residuals at the
+        latency's neighbours, in one batch."""
+        nb = [lt for lt in (lat - 1, lat + 1) if lt >= 0]
+        pts = [(z, lat)] + [(z + FD_STEP[i] * eye[i], lat) for i in range(n_par)] + \
+            [(z, lt) for lt in nb]
+        rs = batch(pts)
+        r = rs[0]
+        J = np.column_stack([(rs[1 + i] - r) / FD_STEP[i] for i in range(n_par)])
+        return r, J, dict(zip(nb, rs[1 + n_par:], strict=True))
 
-    def lm(z: np.ndarray, lat: int, J: np.ndarray, iterations: int
-           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Levenberg-Marquardt on z at one latency, from the Jacobian J (measured by
-        forward differences or carried over), updated by Broyden's rank-one formula (a
-        replay per iteration, not one per parameter); measured again when an updated one
-        misled; converged after three refused steps or a gain below REL_TOL."""
-        lam, fresh, rejected = 1e-3, False, 0
-        r = res_at(z, lat)
-        for it in range(iterations):
-            c0 = float(r @ r)
-            g, H = J.T @ r, J.T @ J
-            dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -g)
-            dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
-            zn = np.clip(z + dz, lo, hi)
-            rn = res_at(zn, lat)
-            c1 = float(rn @ rn)
-            step = zn - z
-            if step @ step > 0:
-                J = J + np.outer(rn - r - J @ step, step) / float(step @ step)
-            if c1 < c0:
-                z, r, lam, fresh, rejected = zn, rn, max(lam / 4, 1e-6), False, 0
-            else:
-                lam, rejected = lam * 8, rejected + 1
-                if not fresh:
-                    J, fresh = jacobian(z, lat, r), True
-            progress(f"  {lat * dtp * 1e3:.0f} ms, iteration {it + 1}: cost "
-                     f"{min(c0, c1):.4g}; " + ", ".join(
-                         f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-            if (c1 < c0 and c0 - c1 < REL_TOL * c0) or rejected >= 3:
-                break
-        return z, r, J
+    def step(z: np.ndarray, J: np.ndarray, r: np.ndarray, lam: float) -> np.ndarray:
+        H = J.T @ J
+        dz = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-9), -J.T @ r)
+        dz *= min(1.0, MAX_STEP / max(1e-12, float(np.max(np.abs(dz)))))
+        return np.clip(z + dz, lo, hi)
 
-    def valley(z: np.ndarray, lat: int, r: np.ndarray, J: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Line searches along the two least-determined directions of J^T J (the body's
-        overall scale: mass, inertia and friction together, seen only through the servos'
-        load), where the quantised replay's rough cost stalls Levenberg-Marquardt: the
-        best of steps +-VALLEY_STEPS, then a few more iterations from there if it moved."""
-        w, V = np.linalg.eigh(J.T @ J / np.maximum(1e-12, np.diag(J.T @ J)).max())
-        moved = False
-        for i in (0, 1):
-            v = V[:, i] / np.max(np.abs(V[:, i]))
-            c_best, z_best = float(r @ r), z
-            for sgn in (1, -1):
-                for h in VALLEY_STEPS:
-                    zz = np.clip(z + sgn * h * v, lo, hi)
-                    c = cost(zz, lat)
-                    if c >= c_best:
-                        break
-                    c_best, z_best = c, zz
-            if z_best is not z:
-                z, r, moved = z_best, res_at(z_best, lat), True
-                progress(f"  {lat * dtp * 1e3:.0f} ms, along a weak direction: cost "
-                         f"{float(r @ r):.4g}; " + ", ".join(
-                             f"{n} {v:.4g}" for n, v in _to_values(z, nominal).items()))
-        if moved:
-            z, r, J = lm(z, lat, jacobian(z, lat, r), max(4, max_iterations // 3))
-        return z, r, J
-
-    # the fit at the coarse latency, then at its neighbours from there (the latency
-    # trades against the body's scale, so each is fitted, not just evaluated), moving
-    # while a neighbour's fit is better
-    z, r, J = lm(z, lat, jacobian(z, lat, res_at(z, lat)), max_iterations)
-    profile[lat] = float(r @ r)
-    progress(f"latency {lat * dtp * 1e3:.0f} ms: cost {profile[lat]:.4g}")
-    z, r, J = valley(z, lat, r, J)
-    profile[lat] = float(r @ r)
-    fits = {lat: (z, J)}
-    first = lat
-    for direction in (-1, 1):
-        moved = False
-        while lat + direction >= 0:
-            nl = lat + direction
-            zn, rn, Jn = lm(z, nl, J.copy(), max(4, max_iterations // 3))
-            profile[nl] = float(rn @ rn)
-            fits[nl] = (zn, Jn)
-            progress(f"latency {nl * dtp * 1e3:.0f} ms: cost {profile[nl]:.4g}")
-            if profile[nl] >= profile[lat]:
-                break
-            lat, z, r, J, moved = nl, zn, rn, Jn, True
-        if moved:
+    # Levenberg-Marquardt: each iteration one batch for the Jacobian (and the latency's
+    # neighbours at the same robot), one for the candidate steps (several damping factors
+    # at this latency, and the Gauss-Newton step from the better neighbour's residual at
+    # that latency): the best of them all is taken, the latency moving with the body's
+    # scale it trades against; converged when none is better or the gain is below REL_TOL.
+    r, J, nbr = around(z, lat)
+    for it in range(max_iterations):
+        c0 = float(r @ r)
+        for lt, rn in nbr.items():
+            profile[lt] = min(profile.get(lt, math.inf), float(rn @ rn))
+        cands = [(step(z, J, r, lam), lat) for lam in LAMBDAS]
+        if nbr:
+            lt, rn = min(nbr.items(), key=lambda kv: float(kv[1] @ kv[1]))
+            cands += [(z, lt), (step(z, J, rn, LAMBDAS[0]), lt)]
+        costs = [float(x @ x) for x in batch(cands)]
+        if min(costs) >= c0:        # none better: shorter and more damped steps once more
+            dz = cands[0][0] - z
+            more = [(np.clip(z + f * dz, lo, hi), lat) for f in (0.5, 0.25)] + \
+                [(step(z, J, r, lam), lat) for lam in (10.0, 100.0)]
+            cands += more
+            costs += [float(x @ x) for x in batch(more)]
+        best = int(np.argmin(costs))
+        c1 = costs[best]
+        zb, lb = cands[best] if c1 < c0 else (z, lat)
+        progress(f"  iteration {it + 1}: cost {min(c0, c1):.4g} at {lb * dtp * 1e3:.0f} ms; "
+                 + show(zb))
+        if c1 >= c0:
             break
-    if lat != first:                # the weak directions again at the latency found
-        z, r, J = valley(z, lat, r, J)
-        profile[lat] = float(r @ r)
-    for d in (-1, 1):    # the latency's curvature at the final robot (the profile's own
-        if lat + d >= 0 and lat + d not in fits:       # where fitted, else evaluated)
-            profile[lat + d] = cost(z, lat + d)
-    r = res_at(z, lat)
-    # Gauss-Newton covariance from the forward-difference Jacobian at the optimum
-    J = jacobian(z, lat, r)
-    n_res, n_par = len(r), len(FREE)
+        z, lat = zb, lb
+        r, J, nbr = around(z, lat)
+        if c0 - c1 < REL_TOL * c0:
+            break
+    profile[lat] = float(r @ r)
+    for lt, rn in nbr.items():          # the latency's curvature at the final robot
+        profile[lt] = float(rn @ rn)
+    # The covariance by draws: replays of the found robot with the IMU's noise, each its
+    # own draw (UNCERTAINTY_SEEDS), deviate from the model's expected run as a recording
+    # of it would (its noise and the chaos); each deviation e_k moves the least-squares
+    # fit by d_k = -(J^T J)^-1 J^T e_k, and Cov = mean of d_k d_k^T.
+    vals = {**_to_values(z, nominal), LATENCY: lat * dtp}
+    draws = rp.run_many([vals] * len(UNCERTAINTY_SEEDS), seeds=list(UNCERTAINTY_SEEDS))
+    count[0] += len(draws)
+    n_res = len(r)
     s2 = float(r @ r) / max(1, n_res - n_par)
-    s2 *= _neff_ratio(r, len(COST))
     try:
-        cov = s2 * np.linalg.inv(J.T @ J)
+        Jp = np.linalg.solve(J.T @ J, J.T)
+        d = np.array([-Jp @ (residuals(rec, o) - r) for o in draws])
+        cov = TO_LOG @ (d.T @ d / len(d)) @ TO_LOG.T
     except np.linalg.LinAlgError:
         cov = np.full((n_par, n_par), np.inf)
     values = _to_values(z, nominal)
@@ -287,7 +330,8 @@ def identify(rec: Recording, *, nominal: Robot | None = None,
     values[LATENCY] = lat * dtp
     curv = (profile[lat - 1] + profile[lat + 1] - 2 * profile[lat]) / dtp ** 2 \
         if lat >= 1 else math.nan
-    sigma[LATENCY] = math.sqrt(2 * s2 / curv) if curv > 0 else math.inf
+    sigma[LATENCY] = math.sqrt(2 * s2 * _neff_ratio(r, len(COST)) / curv) if curv > 0 \
+        else math.inf
     return Identified(values, sigma, {n: float(nominal[n]) for n in (*FREE, LATENCY)},
-                      cost(z, lat), cost_nominal, count[0], time.perf_counter() - t_start,
+                      float(r @ r), cost_nominal, count[0], time.perf_counter() - t_start,
                       {k * dtp: v for k, v in sorted(profile.items()) if math.isfinite(v)})

@@ -522,6 +522,10 @@ MUTATIONS: list[Mutation] = [
              "    if (!s->present || j != role || s->ct[CT_BAUD_RATE] != baud) continue;",
              (f"{BRINGUP}[wheel-ids-swapped]",),
              "issue 20: the firmware addresses servos by ID; swapped IDs drive the other wheel"),
+    Mutation("replay-many-one-delay", "hil/replay.py",
+             "hist[-1 - delays[i]][:, i] for i in cols", "hist[-1 - delays[0]][:, i] for i in cols",
+             ("tests/hil/test_replay_many.py::test_side_by_side_is_alone",),
+             "issue 20: plants replayed side by side each keep their own latency"),
 ]
 
 
