@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import serial
+from balbot.common.xm430 import BAUD_RATES as XM430_BAUD_RATES
+from balbot.common.xm430 import Addr
 from balbot.host.errors import BalbotError, NoAnswerError, PortError
 from dynamixel_sdk import COMM_SUCCESS, INST_PING, PacketHandler, PortHandler
 
@@ -31,21 +33,20 @@ __all__ = [
     "parse_baud", "parse_ids",
 ]
 
-# Control table (XM430-W350, Protocol 2.0).
-ADDR_MODEL_NUMBER = 0
-ADDR_FIRMWARE_VERSION = 6
-ADDR_ID = 7
-ADDR_BAUD_RATE = 8
-ADDR_RETURN_DELAY_TIME = 9
-ADDR_OPERATING_MODE = 11
-ADDR_TORQUE_ENABLE = 64
-ADDR_HARDWARE_ERROR_STATUS = 70
-ADDR_PRESENT_INPUT_VOLTAGE = 144
-ADDR_PRESENT_TEMPERATURE = 146
+# Control table (XM430-W350, Protocol 2.0): codegen/xm430.toml, rendered into common/xm430.py.
+ADDR_MODEL_NUMBER = Addr.MODEL_NUMBER
+ADDR_FIRMWARE_VERSION = Addr.FIRMWARE_VERSION
+ADDR_ID = Addr.ID
+ADDR_BAUD_RATE = Addr.BAUD_RATE
+ADDR_RETURN_DELAY_TIME = Addr.RETURN_DELAY_TIME
+ADDR_OPERATING_MODE = Addr.OPERATING_MODE
+ADDR_TORQUE_ENABLE = Addr.TORQUE_ENABLE
+ADDR_HARDWARE_ERROR_STATUS = Addr.HARDWARE_ERROR_STATUS
+ADDR_PRESENT_INPUT_VOLTAGE = Addr.PRESENT_INPUT_VOLTAGE
+ADDR_PRESENT_TEMPERATURE = Addr.PRESENT_TEMPERATURE
 
 #: Baud Rate (8) value -> bit/s. 4.5 Mbit/s exists on the servo but not in dynamixel-sdk.
-SERVO_BAUDS = {0: 9600, 1: 57_600, 2: 115_200, 3: 1_000_000, 4: 2_000_000, 5: 3_000_000,
-               6: 4_000_000, 7: 4_500_000}
+SERVO_BAUDS = dict(XM430_BAUD_RATES)
 SDK_BAUDS = frozenset({9600, 57_600, 115_200, 1_000_000, 2_000_000, 3_000_000, 4_000_000})
 #: Scan order: balbot's baud, the factory default, the rest; 9600 (slow) only when asked.
 COMMON_BAUDS = (1_000_000, 57_600, 115_200, 2_000_000, 3_000_000, 4_000_000)

@@ -39,13 +39,13 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_SERVO_MISSING:
     if (role >= 0 && role < EMU_NUM_SERVOS) {
       w->servo[role].present = e->b == 0.0;
-      if (!w->servo[role].present) w->servo[role].ct[CT_TORQUE_ENABLE] = 0; /* unpowered */
+      if (!w->servo[role].present) w->servo[role].ct[XM430_ADDR_TORQUE_ENABLE] = 0; /* unpowered */
     }
     break;
   case EMU_F_SERVO_STALL:
     if (role >= 0 && role < EMU_NUM_SERVOS) { /* XM430 overload shutdown */
-      w->servo[role].ct[CT_HARDWARE_ERROR] |= 0x20;
-      w->servo[role].ct[CT_TORQUE_ENABLE] = 0;
+      w->servo[role].ct[XM430_ADDR_HARDWARE_ERROR_STATUS] |= 0x20;
+      w->servo[role].ct[XM430_ADDR_TORQUE_ENABLE] = 0;
     }
     break;
   case EMU_F_IMU_NOISE:

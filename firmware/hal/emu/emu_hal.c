@@ -48,10 +48,11 @@ bool hal_motors_read(hal_motors_t *out) {
       continue;
     }
     /* the servo latches its registers on reception, answers after its Return Delay Time */
-    const int32_t vel = emu_ct_get_s32(s, CT_PRESENT_VELOCITY);
-    const int32_t pos = emu_ct_get_s32(s, CT_PRESENT_POSITION);
-    const uint8_t err = s->ct[CT_HARDWARE_ERROR];
-    emu_advance_to(w->now_us + 2u * s->ct[CT_RETURN_DELAY] + bus_us(DXL_FRAME + 1 + DXL_STATUS_DATA));
+    const int32_t vel = emu_ct_get_s32(s, XM430_ADDR_PRESENT_VELOCITY);
+    const int32_t pos = emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION);
+    const uint8_t err = s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS];
+    emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] +
+                   bus_us(DXL_FRAME + 1 + DXL_STATUS_DATA));
     out->present_velocity[i] = vel;
     out->present_position[i] = pos;
     out->hw_error[i] = err;
@@ -109,11 +110,11 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
     }
     /* a servo in overload shutdown refuses torque until rebooted; turning it off is immediate
      * (safety path: no actuation latency) */
-    if (on && s->ct[CT_HARDWARE_ERROR]) {
+    if (on && s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS]) {
       ok = false;
       continue;
     }
-    s->ct[CT_TORQUE_ENABLE] = on ? 1u : 0u;
+    s->ct[XM430_ADDR_TORQUE_ENABLE] = on ? 1u : 0u;
   }
   return ok;
 }

@@ -4,6 +4,7 @@
 #define BALBOT_EMU_INTERNAL_H
 
 #include "balbot_proto.h"
+#include "balbot_xm430.h"
 #include "emu.h"
 #include "emu_plant.h"
 #include "hal.h"
@@ -13,17 +14,9 @@
 #define EMU_EVENT_CAP 64
 #define EMU_REC_CAP 4096
 
-/* XM430 control table addresses (e-Manual, Protocol 2.0) */
-enum {
-  CT_MODEL_NUMBER = 0, CT_FIRMWARE_VERSION = 6, CT_ID = 7, CT_BAUD_RATE = 8,
-  CT_RETURN_DELAY = 9, CT_OPERATING_MODE = 11, CT_TEMPERATURE_LIMIT = 31,
-  CT_MAX_VOLTAGE = 32, CT_MIN_VOLTAGE = 34, CT_PWM_LIMIT = 36, CT_VELOCITY_LIMIT = 44,
-  CT_MAX_POSITION = 48, CT_MIN_POSITION = 52, CT_TORQUE_ENABLE = 64, CT_LED = 65,
-  CT_STATUS_RETURN_LEVEL = 68, CT_HARDWARE_ERROR = 70, CT_GOAL_VELOCITY = 104,
-  CT_GOAL_POSITION = 116, CT_REALTIME_TICK = 120, CT_PRESENT_PWM = 124,
-  CT_PRESENT_VELOCITY = 128, CT_PRESENT_POSITION = 132, CT_PRESENT_INPUT_VOLTAGE = 144,
-  CT_PRESENT_TEMPERATURE = 146
-};
+/* XM430 control table addresses (XM430_ADDR_*): codegen/xm430.toml, rendered into the
+ * generated core as balbot_xm430.h */
+_Static_assert(EMU_CT_SIZE >= XM430_TABLE_SIZE, "emu.h: EMU_CT_SIZE < the XM430 table");
 
 typedef struct { uint64_t s[4]; } emu_rng_t;
 

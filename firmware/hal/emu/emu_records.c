@@ -28,10 +28,10 @@ void emu_snapshot(emu_record_t *r) {
   memcpy(r->d, w->d, sizeof r->d);
   for (int i = 0; i < EMU_NUM_SERVOS; i++) {
     const emu_servo_t *s = &w->servo[i];
-    r->present_velocity[i] = emu_ct_get_s32(s, CT_PRESENT_VELOCITY);
-    r->present_position[i] = emu_ct_get_s32(s, CT_PRESENT_POSITION);
-    r->torque_enable[i] = s->ct[CT_TORQUE_ENABLE];
-    r->hw_error[i] = s->ct[CT_HARDWARE_ERROR];
+    r->present_velocity[i] = emu_ct_get_s32(s, XM430_ADDR_PRESENT_VELOCITY);
+    r->present_position[i] = emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION);
+    r->torque_enable[i] = s->ct[XM430_ADDR_TORQUE_ENABLE];
+    r->hw_error[i] = s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS];
   }
   memcpy(r->imu, w->imu, sizeof r->imu);
   r->battery_v = w->supply_v;

@@ -7,9 +7,8 @@
 
 /* Baud Rate (8) index of a bit rate; 0xFF if the servo has none. */
 static uint8_t baud_index(uint32_t baud) {
-  static const uint32_t rates[8] = {9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000,
-                                    4500000};
-  for (uint8_t i = 0; i < 8; i++)
+  static const uint32_t rates[XM430_BAUD_RATE_COUNT] = XM430_BAUD_RATES;
+  for (uint8_t i = 0; i < XM430_BAUD_RATE_COUNT; i++)
     if (rates[i] == baud) return i;
   return 0xFF;
 }
@@ -25,21 +24,26 @@ void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v) {
 void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg) {
   memset(s, 0, sizeof *s);
   uint8_t *t = s->ct;
-  emu_ct_put(t, CT_MODEL_NUMBER, 1020, 2); /* XM430-W350 */
-  emu_ct_put(t, CT_FIRMWARE_VERSION, 46, 1);
-  emu_ct_put(t, CT_ID, id, 1);
-  emu_ct_put(t, CT_BAUD_RATE, baud_index(cfg->dxl_baud), 1);
-  emu_ct_put(t, CT_RETURN_DELAY, cfg->return_delay, 1);
-  emu_ct_put(t, CT_OPERATING_MODE, wheel ? 1 : 3, 1); /* velocity / position */
-  emu_ct_put(t, CT_TEMPERATURE_LIMIT, 80, 1);
-  emu_ct_put(t, CT_MAX_VOLTAGE, 160, 2);
-  emu_ct_put(t, CT_MIN_VOLTAGE, 95, 2);
-  emu_ct_put(t, CT_PWM_LIMIT, 885, 2);
-  emu_ct_put(t, CT_VELOCITY_LIMIT, (uint32_t)cfg->velocity_limit, 4);
-  emu_ct_put(t, CT_MAX_POSITION, 4095, 4);
-  emu_ct_put(t, CT_MIN_POSITION, 0, 4);
-  emu_ct_put(t, CT_STATUS_RETURN_LEVEL, 2, 1);
-  emu_ct_put(t, CT_PRESENT_TEMPERATURE, 32, 1);
+  /* the e-manual's initial values (codegen/xm430.toml) where the emulator uses them */
+#define CT_PUT(name, v) emu_ct_put(t, XM430_ADDR_##name, (uint32_t)(v), XM430_SIZE_##name)
+#define CT_DEFAULT(name) CT_PUT(name, XM430_DEFAULT_##name)
+  CT_DEFAULT(MODEL_NUMBER); /* XM430-W350 */
+  CT_PUT(FIRMWARE_VERSION, 46);
+  CT_PUT(ID, id);
+  CT_PUT(BAUD_RATE, baud_index(cfg->dxl_baud));
+  CT_PUT(RETURN_DELAY_TIME, cfg->return_delay);
+  CT_PUT(OPERATING_MODE, wheel ? XM430_OPERATING_MODE_VELOCITY : XM430_OPERATING_MODE_POSITION);
+  CT_DEFAULT(TEMPERATURE_LIMIT);
+  CT_DEFAULT(MAX_VOLTAGE_LIMIT);
+  CT_DEFAULT(MIN_VOLTAGE_LIMIT);
+  CT_DEFAULT(PWM_LIMIT);
+  CT_PUT(VELOCITY_LIMIT, cfg->velocity_limit);
+  CT_DEFAULT(MAX_POSITION_LIMIT);
+  CT_DEFAULT(MIN_POSITION_LIMIT);
+  CT_DEFAULT(STATUS_RETURN_LEVEL);
+  CT_PUT(PRESENT_TEMPERATURE, 32);
+#undef CT_DEFAULT
+#undef CT_PUT
   s->present = true;
 }
 
@@ -61,6 +65,6 @@ bool emu_servo_poke(int role, uint16_t addr, uint16_t len, const uint8_t *data) 
 
 bool emu_servo_hears(int role) {
   const emu_servo_t *s = &emu_w.servo[role];
-  return s->present && s->ct[CT_ID] == emu_w.cfg.dxl_id[role] &&
-         s->ct[CT_BAUD_RATE] == baud_index(emu_w.cfg.dxl_baud);
+  return s->present && s->ct[XM430_ADDR_ID] == emu_w.cfg.dxl_id[role] &&
+         s->ct[XM430_ADDR_BAUD_RATE] == baud_index(emu_w.cfg.dxl_baud);
 }

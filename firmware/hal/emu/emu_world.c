@@ -33,17 +33,17 @@ static void sample_sensors(void) {
   const double vals[EMU_NUM_SERVOS][2] = {{wv[0], wt[0]}, {wv[1], wt[1]}, {0, kt[0]}, {0, kt[1]}};
   for (int i = 0; i < EMU_NUM_SERVOS; i++) {
     emu_servo_t *s = &w->servo[i];
-    emu_ct_set_s32(s, CT_PRESENT_VELOCITY, round_s32(vals[i][0]));
-    emu_ct_set_s32(s, CT_PRESENT_POSITION, round_s32(vals[i][1]));
-    emu_ct_put(s->ct, CT_PRESENT_INPUT_VOLTAGE, (uint32_t)lround(w->supply_v * 10.0), 2);
-    emu_ct_put(s->ct, CT_REALTIME_TICK, (uint32_t)((w->t_x / 1000u) % 32768u), 2);
+    emu_ct_set_s32(s, XM430_ADDR_PRESENT_VELOCITY, round_s32(vals[i][0]));
+    emu_ct_set_s32(s, XM430_ADDR_PRESENT_POSITION, round_s32(vals[i][1]));
+    emu_ct_put(s->ct, XM430_ADDR_PRESENT_INPUT_VOLTAGE, (uint32_t)lround(w->supply_v * 10.0), 2);
+    emu_ct_put(s->ct, XM430_ADDR_REALTIME_TICK, (uint32_t)((w->t_x / 1000u) % 32768u), 2);
   }
   w->sample_t_us = w->t_x;
 }
 
 /* The wheel servo drives only when its torque is on and it is powered and healthy. */
 static double wheel_drive(const emu_servo_t *s) {
-  return (s->present && !s->ct[CT_HARDWARE_ERROR] && s->ct[CT_TORQUE_ENABLE]) ? 1.0 : 0.0;
+  return (s->present && !s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS] && s->ct[XM430_ADDR_TORQUE_ENABLE]) ? 1.0 : 0.0;
 }
 
 /* A fallen robot lies on the floor instead of swinging round its axle (inelastic stop). */
@@ -64,9 +64,9 @@ static void plant_step(void) {
   while (w->pend_len > 0 && w->pend[w->pend_head].t_apply <= w->t_x) {
     const emu_pending_t *p = &w->pend[w->pend_head];
     for (int i = 0; i < 2; i++) {
-      if (p->reached & (1u << i)) emu_ct_set_s32(&w->servo[i], CT_GOAL_VELOCITY, p->wheel[i]);
+      if (p->reached & (1u << i)) emu_ct_set_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY, p->wheel[i]);
       if (p->reached & (1u << (2 + i)))
-        emu_ct_set_s32(&w->servo[2 + i], CT_GOAL_POSITION, p->knee[i]);
+        emu_ct_set_s32(&w->servo[2 + i], XM430_ADDR_GOAL_POSITION, p->knee[i]);
     }
     w->stats.last_goal_apply_us = w->t_x;
     if (p->after_rx) {
@@ -78,8 +78,8 @@ static void plant_step(void) {
   }
   emu_apply_due_events();
   for (int i = 0; i < 2; i++) {
-    w->u[i] = (double)emu_ct_get_s32(&w->servo[i], CT_GOAL_VELOCITY);
-    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], CT_GOAL_POSITION);
+    w->u[i] = (double)emu_ct_get_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY);
+    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], XM430_ADDR_GOAL_POSITION);
   }
   w->d[2] = (w->t_x < w->push_until_us) ? w->push_force : 0.0;
   w->d[3] = wheel_drive(&w->servo[HAL_WHEEL_L]);

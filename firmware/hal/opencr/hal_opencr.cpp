@@ -37,6 +37,7 @@
 #include <string.h>
 
 #include "balbot_config.h"
+#include "balbot_xm430.h"
 #include "hal.h"
 #include "hal_opencr.h"
 
@@ -46,18 +47,22 @@ extern "C" {
 
 namespace {
 
-/* XM430 control table, Protocol 2.0 */
-const uint16_t ADDR_RETURN_DELAY = 9;
-const uint16_t ADDR_OPERATING_MODE = 11;
-const uint16_t ADDR_TORQUE_ENABLE = 64;
-const uint16_t ADDR_VELOCITY_I_GAIN = 76; /* RAM, 2 bytes */
-const uint16_t ADDR_VELOCITY_P_GAIN = 78; /* RAM, 2 bytes */
-const uint16_t ADDR_GOAL_VELOCITY = 104;
-const uint16_t ADDR_GOAL_POSITION = 116;
-const uint16_t ADDR_PRESENT_VELOCITY = 128; /* 4 bytes, then present position at 132 */
-const uint16_t READ_LEN = 8;
-const uint8_t MODE_VELOCITY = 1;
-const uint8_t MODE_POSITION = 3;
+/* XM430 control table, Protocol 2.0: balbot_xm430.h, generated from codegen/xm430.toml */
+const uint16_t ADDR_RETURN_DELAY = XM430_ADDR_RETURN_DELAY_TIME;
+const uint16_t ADDR_OPERATING_MODE = XM430_ADDR_OPERATING_MODE;
+const uint16_t ADDR_TORQUE_ENABLE = XM430_ADDR_TORQUE_ENABLE;
+const uint16_t ADDR_VELOCITY_I_GAIN = XM430_ADDR_VELOCITY_I_GAIN; /* RAM, 2 bytes */
+const uint16_t ADDR_VELOCITY_P_GAIN = XM430_ADDR_VELOCITY_P_GAIN; /* RAM, 2 bytes */
+const uint16_t ADDR_GOAL_VELOCITY = XM430_ADDR_GOAL_VELOCITY;
+const uint16_t ADDR_GOAL_POSITION = XM430_ADDR_GOAL_POSITION;
+const uint16_t ADDR_PRESENT_VELOCITY = XM430_ADDR_PRESENT_VELOCITY; /* then present position */
+const uint16_t READ_LEN = XM430_SIZE_PRESENT_VELOCITY + XM430_SIZE_PRESENT_POSITION;
+/* one sync read covers present velocity and present position (C++98: no static_assert) */
+typedef char present_fields_adjacent[XM430_ADDR_PRESENT_POSITION == XM430_ADDR_PRESENT_VELOCITY +
+                                                                   XM430_SIZE_PRESENT_VELOCITY
+                                         ? 1 : -1];
+const uint8_t MODE_VELOCITY = XM430_OPERATING_MODE_VELOCITY;
+const uint8_t MODE_POSITION = XM430_OPERATING_MODE_POSITION;
 
 /* IMU freshness (see the top of this file). update() computes at 2 * control rate. */
 const uint32_t IMU_STALE_MS = 20;        /* 40 IMU samples (begin(2 * rate)) at 200 Hz */
