@@ -45,6 +45,8 @@ firmware: $(VENV)/.installed
 protocol: $(VENV)/.installed
 	$(PY) -c "from balbot.codegen import protocol; from balbot.codegen.protocol.emit_py \
 	import write_module; print(write_module(protocol.load()))"
+	$(PY) -m balbot.codegen.xm430
+	$(PY) -m balbot.codegen.emu_faults
 
 target-check: $(VENV)/.installed
 	$(PY) -m pytest -q -m target

@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from balbot.codegen.emu_faults import FaultKind
+from balbot.codegen.emu_faults import load as load_fault_kinds
 from balbot.codegen.protocol import load as load_protocol
 from balbot.codegen.robot import Robot
 from balbot.common.truth_layout import TRUTH
@@ -90,22 +92,11 @@ class FaultError(ValueError):
     """A --fault specification that cannot be parsed."""
 
 
+#: codegen/emu_faults.toml: every fault kind (C enum value, keys, how a and b are made).
+KINDS = load_fault_kinds()
 # kind -> (C enum value, allowed keys with defaults). Times `at` (and `until`) in robot s.
 FAULT_KINDS: dict[str, tuple[int, dict[str, float | str]]] = {
-    "push": (1, {"at": 0.0, "force": 20.0, "duration": 0.1}),
-    "step": (2, {"at": 0.0, "side": "left"}),
-    "battery": (3, {"at": 0.0, "v": 10.0}),
-    "servo-missing": (4, {"at": 0.0, "id": 1.0, "until": -1.0}),
-    "servo-stall": (5, {"at": 0.0, "id": 1.0}),
-    "imu-noise": (6, {"at": 0.0, "scale": 5.0}),
-    "imu-bias": (7, {"at": 0.0, "axis": "pitch", "value": 1.0}),
-    "imu-fail": (8, {"at": 0.0, "until": -1.0}),
-    "link-drop": (9, {"at": 0.0, "p": 0.01, "until": -1.0}),
-    "link-garble": (10, {"at": 0.0, "p": 0.01, "until": -1.0}),
-    "host-silence": (11, {"at": 0.0, "until": -1.0}),
-    "host-closed": (12, {"at": 0.0, "until": -1.0}),   # no host has the USB port open
-}
-_IMU_AXES = {"roll": 0, "pitch": 1, "gyro_x": 2, "gyro_y": 3, "gyro_z": 4}
+    name: (k.code, k.defaults) for name, k in KINDS.items()}
 
 
 @dataclass(frozen=True)
@@ -165,6 +156,22 @@ def fault_values(spec: str) -> tuple[str, dict[str, float | str]]:
     return kind, vals
 
 
+def _value(k: FaultKind, v: float | str, vals: dict[str, float | str], robot: Robot) -> float:
+    """One of a, b as the table says: a number, "key", "role:key" or "choice:key"."""
+    if not isinstance(v, str):
+        return float(v)
+    how, _, key = v.rpartition(":")
+    if how == "role":
+        return float(_role_of(robot, float(vals[key])))
+    if how == "choice":
+        names, got = k.choices[key], str(vals[key])
+        if got not in names:
+            allowed = " or ".join(names) if len(names) == 2 else f"one of {list(names)}"
+            raise FaultError(f"{k.name}: {key} must be {allowed}, got {got!r}")
+        return float(names.index(got))
+    return float(vals[key])
+
+
 def _fault(kind: str, vals: dict[str, float | str], robot: Robot) -> Fault:
     t = int(round(float(vals["at"]) * 1e6))
     if t < 0:
@@ -173,38 +180,14 @@ def _fault(kind: str, vals: dict[str, float | str], robot: Robot) -> Fault:
     undo_t = int(round(until * 1e6)) if until >= 0 else None
     if undo_t is not None and undo_t <= t:
         raise FaultError(f"{kind}: until must be after at")
-    a = b = 0.0
+    k = KINDS[kind]
+    for key, (lo, hi) in k.ranges.items():
+        if not lo <= float(vals[key]) <= hi:
+            raise FaultError(f"{kind}: {key} must be in [{lo:g}, {hi:g}]")
+    a, b = _value(k, k.a, vals, robot), _value(k, k.b, vals, robot)
     undo: tuple[int, float, float] | None = None
-    if kind == "push":
-        a, b = float(vals["force"]), float(vals["duration"])
-    elif kind == "step":
-        side = str(vals["side"])
-        if side not in ("left", "right"):
-            raise FaultError(f"step: side must be left or right, got {side!r}")
-        a, b = (0.0 if side == "left" else 1.0), 1.0
-    elif kind == "battery":
-        a = float(vals["v"])
-    elif kind == "servo-missing":
-        a, b = float(_role_of(robot, float(vals["id"]))), 1.0
-        undo = None if undo_t is None else (undo_t, a, 0.0)
-    elif kind == "servo-stall":
-        a = float(_role_of(robot, float(vals["id"])))
-    elif kind == "imu-noise":
-        a = float(vals["scale"])
-    elif kind == "imu-bias":
-        axis = str(vals["axis"])
-        if axis not in _IMU_AXES:
-            raise FaultError(f"imu-bias: axis must be one of {list(_IMU_AXES)}, got {axis!r}")
-        # added to the sensor's own offset (imu_*_bias_deg / _dps): the raw words move
-        a, b = float(_IMU_AXES[axis]), float(vals["value"])
-    elif kind in ("imu-fail", "host-silence", "host-closed"):
-        a = 1.0
-        undo = None if undo_t is None else (undo_t, 0.0, 0.0)
-    elif kind in ("link-drop", "link-garble"):
-        a = float(vals["p"])
-        if not 0.0 <= a <= 1.0:
-            raise FaultError(f"{kind}: p must be in [0, 1]")
-        undo = None if undo_t is None else (undo_t, 0.0, 0.0)
+    if k.undo is not None and undo_t is not None:
+        undo = (undo_t, _value(k, k.undo[0], vals, robot), _value(k, k.undo[1], vals, robot))
     return Fault(kind, t, a, b, undo)
 
 

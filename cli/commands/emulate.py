@@ -10,6 +10,7 @@ import argparse
 from pathlib import Path
 
 from balbot.cli.commands.gen import add_robot_arguments, load_robot
+from balbot.codegen.emu_faults import help_examples
 from balbot.host.errors import BalbotError
 
 __all__ = ["add_parser", "run"]
@@ -24,10 +25,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                         "0 or max as fast as possible (default 1)")
     p.add_argument("--seed", type=int, default=0, help="PRNG seed (IMU noise, link faults)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
-                   help="inject a fault, e.g. push:force=30,at=2  step:side=left  "
-                        "servo-missing:id=2,at=3  servo-stall:id=1,at=3  battery:v=10,at=5  "
-                        "imu-noise:scale=5  imu-bias:axis=pitch,value=2  imu-fail:at=1,until=2 "
-                        " link-drop:p=0.01  link-garble:p=0.01  host-silence:at=4,until=6 "
+                   help=f"inject a fault, e.g. {help_examples()} "
                         "(times in robot seconds; repeatable)")
     p.add_argument("--plant-param", action="append", default=[], metavar="NAME=VALUE",
                    help="change a robot.toml value of the simulated robot only (the firmware "

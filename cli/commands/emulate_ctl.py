@@ -18,6 +18,7 @@ import math
 import os
 import sys
 
+from balbot.codegen.emu_faults import load as fault_kinds
 from balbot.host.checks import finite_float
 from balbot.host.errors import BalbotError
 from balbot.host.jsonout import finite
@@ -42,7 +43,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
                    help="deg (0: upright; at most +-90, lying on the floor)")
     sub.add_parser("reset", help="place the robot at the origin, upright, at rest")
     a = sub.add_parser("fault", help="inject a fault now")
-    a.add_argument("spec", help="e.g. push:force=30  servo-missing:id=2  imu-fail:until=2")
+    a.add_argument("spec", help="e.g. push:force=30  servo-missing:id=2  imu-fail:until=2; "
+                                f"kinds: {', '.join(fault_kinds())}")
     sub.add_parser("pause", help="stop the emulator's clock")
     sub.add_parser("resume", help="restart the emulator's clock")
     sub.add_parser("state", help="print the ground truth now as JSON")

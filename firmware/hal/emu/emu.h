@@ -83,21 +83,8 @@ size_t emu_host_exchanges(size_t n, const uint64_t *t_us, const uint8_t *rx,
 int emu_nv_file(const char *path);
 
 /* Faults. Times are simulated microseconds; an event in the past applies now. */
-typedef enum {
-  EMU_F_PUSH = 1,        /* a: force N (forward +), b: duration s */
-  EMU_F_STEP = 2,        /* a: 0 left, 1 right; b: 1 on the step, 0 off */
-  EMU_F_BATTERY = 3,     /* a: supply volts */
-  EMU_F_SERVO_MISSING = 4,/* a: role 0..3; b: 1 missing, 0 back */
-  EMU_F_SERVO_STALL = 5, /* a: role 0..3: overload shutdown (hardware error, torque off) */
-  EMU_F_IMU_NOISE = 6,   /* a: noise sigma multiplier (1 = nominal) */
-  EMU_F_IMU_BIAS = 7,    /* a: axis 0 roll, 1 pitch, 2..4 gyro x,y,z; b: bias, in what the
-                          * IMU reports (deg; gyro raw LSB) */
-  EMU_F_IMU_FAIL = 8,    /* a: 1 the IMU reports not ready, 0 ready */
-  EMU_F_LINK_DROP = 9,   /* a: probability a host byte is lost */
-  EMU_F_LINK_GARBLE = 10,/* a: probability a host byte gets one bit flipped */
-  EMU_F_LINK_SILENCE = 11,/* a: 1 nothing from the host reaches the board, 0 restored */
-  EMU_F_HOST_CLOSED = 12 /* a: 1 no host has the USB port open (writes refused), 0 open */
-} emu_fault_kind_t;
+/* emu_fault_kind_t (EMU_F_*): codegen/emu_faults.toml, rendered into emu_fault_kinds.h */
+#include "emu_fault_kinds.h"
 int emu_fault(uint64_t t_us, int kind, double a, double b);
 
 /* A snapshot of the world, recorded every record_every_us of simulated time. */
