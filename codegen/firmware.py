@@ -40,7 +40,7 @@ BLOCKS_BASENAME = "balbot_blocks"
 # Sources that run every control period (checked for double-precision helpers).
 CONTROL_PATH_SOURCES = ("balbot.c", "balbot_blocks.c", "balbot_params.c")
 _CORE_FILES = ("balbot.h", "balbot.c", "hal.h", "link.h", "link.c", "param_store.h",
-               "param_store.c")
+               "param_store.c", "safety.h", "safety.c")
 _OPENCR_FILES = ("hal_opencr.h", "hal_opencr.cpp", "dynamixel_sdk_guarded.h")
 
 

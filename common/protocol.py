@@ -48,7 +48,7 @@ CONSTANTS: dict[str, int] = {c.name.upper(): getattr(_gen, c.name.upper()) for c
 __all__ = ["SPEC", "PROTOCOL_VERSION", "SPEC_HASH", "MAX_FRAME", "MAX_RAW", "MESSAGES", "BY_NAME",
            "ENUMS", "CONSTANTS", "Mode", "Fault", "NackCode", "Frame", "Decoder", "DecoderStats",
            "encode", "encode_payload", "decode_raw", "cobs_encode", "cobs_decode", "crc16",
-           "frame_crc", "fault_names", "enum_name", "to_dict", "FrameError",
+           "frame_crc", "fault_names", "enum_name", "enum_by_text", "to_dict", "FrameError",
            "decode_batch", "Batch", "record_dtype", "encode_many", *_gen.__all__]
 
 
@@ -255,6 +255,15 @@ def enum_name(enum: str, value: int) -> str:
     """``enum_name("mode", 1) -> "balance"``; unknown values as ``"?(7)"``."""
     ev = SPEC.enums[enum].by_value(value)
     return ev.name if ev else f"?({value})"
+
+
+def enum_by_text(enum: str, text: str) -> int | None:
+    """The value of ``enum`` whose wire text (protocol.toml ``text``) is ``text``, or None:
+    ``enum_by_text("mode_refusal", "not upright") -> ModeRefusal.NOT_UPRIGHT``."""
+    for v in SPEC.enums[enum].values:
+        if v.text and v.text == text:
+            return v.value
+    return None
 
 
 def fault_names(bits: int) -> list[str]:

@@ -51,9 +51,9 @@ DEFAULT_BAUD = 115200               # USB CDC ignores it, but never 1200: that r
 TELEMETRY_QUEUE = 20000             # frames (~6 min at 50 Hz) before overflow is counted
 _RETRY_S = 0.25                     # resend an unanswered request (hello too)
 
-#: nack reasons of a mode request that go away by themselves within a second or two of robot
-#: time (firmware/core/balbot.h balbot_mode_refusal): set_mode asks again for this long.
-TRANSIENT_REFUSALS = ("attitude settling", "no sensor data yet")
+#: mode refusals (protocol.toml enum mode_refusal, the nack's reason text) that go away by
+#: themselves within a second or two of robot time: set_mode asks again for this long.
+TRANSIENT_REFUSALS = (P.ModeRefusal.ATTITUDE_SETTLING, P.ModeRefusal.NO_SENSOR_DATA_YET)
 TRANSIENT_REFUSAL_WAIT_S = 3.0
 
 
@@ -363,7 +363,8 @@ class Robot:
                 self._command(P.ModeMsg(mode=mode, controller=ctrl), timeout, f"mode {name}")
                 return
             except CommandRefused as exc:
-                if exc.reason not in TRANSIENT_REFUSALS or time.monotonic() >= deadline:
+                why = P.enum_by_text("mode_refusal", exc.reason)
+                if why not in TRANSIENT_REFUSALS or time.monotonic() >= deadline:
                     raise
             time.sleep(0.05)
 

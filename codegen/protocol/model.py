@@ -102,6 +102,7 @@ class EnumValue:
     name: str
     value: int
     doc: str = ""
+    text: str = ""        # what the wire carries as text (a nack reason), when it does
 
 
 @dataclass(frozen=True)

@@ -185,8 +185,11 @@ def _parse_enums(raw: Any, lines: _Lines, err: Any) -> dict[str, Enum]:
             if vname in ("doc", "bits"):
                 continue
             line = lines.key(span, vname)
-            if not isinstance(item, dict) or set(item) - {"value", "doc"}:
+            if not isinstance(item, dict) or set(item) - {"value", "doc", "text"}:
                 raise err(line, f"enum {ename}.{vname}: expected {{ value = N, doc = \"...\" }}")
+            text = item.get("text", "")
+            if not isinstance(text, str) or '"' in text or "\\" in text:
+                raise err(line, f"enum {ename}.{vname}: text must be a plain string")
             value = item.get("value")
             if not _NAME.match(vname):
                 raise err(line, f"enum {ename}: {vname!r} is not a lower-case identifier")
@@ -199,7 +202,7 @@ def _parse_enums(raw: Any, lines: _Lines, err: Any) -> dict[str, Enum]:
                 raise err(line, f"enum {ename}.{vname}: value {value} already used by "
                           f"{seen[value]!r}")
             seen[value] = vname
-            values.append(EnumValue(vname, value, str(item.get("doc", ""))))
+            values.append(EnumValue(vname, value, str(item.get("doc", "")), text))
         if not values:
             raise err(span[0], f"enum {ename!r} has no values")
         enums[ename] = Enum(ename, str(table.get("doc", "")), bool(bits), tuple(values))
@@ -303,7 +306,8 @@ def _with_hash(model: Protocol) -> Protocol:
     a robot that disagree on one still find out: the robot nacks the command carrying it."""
     canon = {
         "name": model.name, "version": model.version,
-        "enums": {e.name: [e.bits, [[v.name, v.value] for v in e.values]]
+        "enums": {e.name: [e.bits, [[v.name, v.value, *([v.text] if v.text else [])]
+                                    for v in e.values]]
                   for e in model.enums.values()},
         "messages": [[m.id, m.name, m.sender,
                       [[f.name, f.spec_type, f.enum or "", f.unit] for f in m.fields]]

@@ -14,19 +14,17 @@
 
 #include "balbot_blocks.h"
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "balbot_telemetry.h"
 #include "hal.h"
 #include "link.h"
 #include "param_store.h"
+#include "safety.h"
 
 #define DEG2RAD 0.017453292519943295f
 #define TRACK_RING ((unsigned)BALBOT_TRACK_QUEUE_POINTS) /* future points kept (host streams ahead) */
 #define MOTOR_BACKOFF_MIN 8u     /* steps without a read after a failed group read... */
 #define MOTOR_BACKOFF_MAX ((unsigned)BALBOT_CONTROL_RATE_HZ) /* ...doubling up to 1 s */
-/* One lost or corrupt status packet must not drop a balancing robot: the first failed
- * group read in a row only skips that period (the servos hold their last goals); the next
- * consecutive failure is a motor fault. A hardware error is never tolerated. */
-#define MOTOR_MISSES_TOLERATED 1u
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
 #define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
@@ -55,13 +53,12 @@ static struct {
   bool have_point;
   ref_point_t last_pushed;     /* the newest point received: onboard mode starts from it */
   bool have_pushed;
-  /* safety */
-  bool tilt_latched, motor_latched, imu_latched;
-  bool imu_bad;                /* the last IMU read failed or was not finite */
+  /* safety: arming, latches, degraded modes (safety.c) */
+  balbot_safety_t safe;
   float acc_tilt;              /* pitch the accelerometer alone reads (rad; 0 without one) */
   float lib_pitch;             /* pitch of the IMU library's own filter (cIMU rpy, rad) */
-  const char *refusal;         /* why the last balbot_set_mode returned false */
-  unsigned motor_skip, motor_backoff, motor_misses;
+  balbot_refusal_t refusal;    /* why the last balbot_set_mode returned false */
+  unsigned motor_skip, motor_backoff;
   hal_motors_t motors;         /* last good group read */
   uint64_t overrun_until_us;
   float battery_filt;
@@ -80,6 +77,7 @@ void balbot_init(void) {
   memset(&g, 0, sizeof g);
   for (unsigned i = 0; i < BALBOT_PARAM_COUNT; ++i) g.param[i] = balbot_param_defs[i].value;
   g.st.mode = BALBOT_MODE_IDLE;
+  balbot_safety_init(&g.safe);
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   g.battery_filt = -1.0f;
   g.motor_backoff = MOTOR_BACKOFF_MIN;
@@ -113,41 +111,24 @@ static bool latest_due_point(uint64_t now, ref_point_t *out) {
   return found;
 }
 
-const char *balbot_mode_refusal(void) { return g.refusal; }
+const char *balbot_mode_refusal(void) { return balbot_safety_refusal_text(g.refusal); }
 
 bool balbot_set_mode(balbot_mode_t mode) {
-  g.refusal = "no such mode";
+  g.refusal = BALBOT_PROTO_MODE_REFUSAL_NO_SUCH_MODE;
   if ((unsigned)mode > (unsigned)BALBOT_MODE_ONBOARD) return false;
   const uint64_t now = hal_time_us();
-  if (mode != BALBOT_MODE_IDLE) {
-    const bool armed = g.st.mode != BALBOT_MODE_IDLE && !g.tilt_latched && !g.motor_latched &&
-                       !g.imu_latched;
-    if (!armed) {
-      /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): only near upright,
-       * with fresh sensor data (have_ticks: the last step sensed everything), every servo
-       * answering and the IMU working. A refused command does not feed the watchdog. */
-      /* upright by the filter and by the accelerometer alone (a robot tilted at boot looks
-       * level to the IMU library's filter for its first second), and only once the attitude
-       * estimate has converged (control_step's att_settle) */
-      const float rearm = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
-      const bool upright = fabsf(g.st.pitch) < rearm && fabsf(g.acc_tilt) < rearm &&
-                           fabsf(g.lib_pitch) < rearm;
-      const bool settled = g.state[BALBOT_STATE_ATT_SETTLE] + 0.5f * BALBOT_CONTROL_T >=
-                           P(BALBOT_P_ATT_SETTLE_S);
-      const char *why = NULL;
-      if (g.imu_bad) why = "IMU fault";
-      else if (g.st.faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR))
-        why = "servo fault";
-      else if (!g.have_ticks) why = "no sensor data yet";
-      else if (!upright) why = "not upright";
-      else if (!settled) why = "attitude settling"; /* transient: the host may ask again */
-      if (why != NULL) {
-        g.refusal = why;
-        return false;
-      }
-      g.tilt_latched = g.motor_latched = g.imu_latched = false;
-      set_fault(BALBOT_FAULT_TILT, false);
-      set_fault(BALBOT_FAULT_IMU, false);
+  if (mode != BALBOT_MODE_IDLE && !balbot_safety_armed(&g.safe, g.st.mode)) {
+    /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): safety.c decides.
+     * A refused command does not feed the watchdog. */
+    const balbot_arm_inputs_t in = {
+        .have_ticks = g.have_ticks, .pitch = g.st.pitch, .lib_pitch = g.lib_pitch,
+        .acc_tilt = g.acc_tilt, .rearm_tilt = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD,
+        .att_settle = g.state[BALBOT_STATE_ATT_SETTLE], .att_settle_s = P(BALBOT_P_ATT_SETTLE_S),
+        .period_s = BALBOT_CONTROL_T};
+    const balbot_refusal_t why = balbot_safety_arm(&g.safe, &in, &g.st.faults);
+    if (why != BALBOT_REFUSAL_NONE) {
+      g.refusal = why;
+      return false;
     }
   }
   g.st.last_host_us = now;
@@ -290,13 +271,8 @@ static motors_read_t read_motors(void) {
   bool hw_err = false;
   for (int i = 0; i < HAL_NUM_MOTORS; ++i)
     if ((m.ok_mask >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
-  if (!answered && !hw_err && g.motor_misses < MOTOR_MISSES_TOLERATED &&
-      !(g.st.faults & BALBOT_FAULT_MOTOR_MISSING)) {
-    g.motor_misses++;
-    return MOTORS_MISSED;
-  }
-  set_fault(BALBOT_FAULT_MOTOR_MISSING, !answered);
-  set_fault(BALBOT_FAULT_MOTOR_ERROR, hw_err);
+  const balbot_motors_verdict_t v = balbot_safety_motors(&g.safe, answered, hw_err, &g.st.faults);
+  if (v == BALBOT_MOTORS_MISSED) return MOTORS_MISSED;
   if (!answered) {
     g.motor_skip = g.motor_backoff;
     g.motor_backoff = g.motor_backoff >= MOTOR_BACKOFF_MAX / 2u ? MOTOR_BACKOFF_MAX
@@ -304,9 +280,8 @@ static motors_read_t read_motors(void) {
     return MOTORS_FAILED;
   }
   g.motor_backoff = MOTOR_BACKOFF_MIN;
-  g.motor_misses = 0;
   g.motors = m;
-  return hw_err ? MOTORS_FAILED : MOTORS_OK;
+  return v == BALBOT_MOTORS_OK ? MOTORS_OK : MOTORS_FAILED;
 }
 
 static void update_battery(void) {
@@ -401,16 +376,12 @@ static void control_step(uint64_t now) {
   hal_imu_t imu;
   memset(&imu, 0, sizeof imu);
   const bool imu_ok = hal_imu_read(&imu) && imu_finite(&imu);
-  g.imu_bad = !imu_ok;
   /* gravity in board axes (x forward, z up): a still body pitched by th reads
    * (-g sin th, 0, g cos th). cIMU's Madgwick starts level after begin() and turns toward
    * the true tilt at ~11.5 deg/s, so right after boot only the accelerometer tells. */
   g.acc_tilt = atan2f(-(float)imu.acc_raw[0], (float)imu.acc_raw[2]);
   g.lib_pitch = imu.rpy_deg[1] * DEG2RAD;
-  /* Latched like a tilt: once the IMU failed while driving, re-arming needs a mode command
-   * (and the upright check), never just the IMU coming back. */
-  if (!imu_ok && st->mode != BALBOT_MODE_IDLE) g.imu_latched = true;
-  set_fault(BALBOT_FAULT_IMU, !imu_ok || g.imu_latched);
+  balbot_safety_imu(&g.safe, imu_ok, st->mode, &st->faults); /* latched while driving */
   const motors_read_t motors = read_motors();
   if (motors == MOTORS_MISSED && imu_ok) {
     /* A tolerated miss: no fresh encoders, so no control step; the servos keep the last
@@ -419,12 +390,12 @@ static void control_step(uint64_t now) {
     return;
   }
   const bool motors_ok = motors == MOTORS_OK;
-  if (!motors_ok) g.motor_latched = true; /* safe stop until a host mode command re-arms */
+  if (!motors_ok) balbot_safety_motors_failed(&g.safe); /* safe stop until re-armed */
   update_battery();
   if (!imu_ok || !motors_ok) {
     /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
      * the problem. */
-    wheels_off(now, st->mode != BALBOT_MODE_IDLE && motors_ok);
+    wheels_off(now, balbot_safety_knees_hold(st->mode, motors_ok));
     g.have_ticks = false;
     return;
   }
@@ -455,12 +426,10 @@ static void control_step(uint64_t now) {
   sens[BALBOT_SENSOR_ACC_Z_RAW] = (float)imu.acc_raw[2];
 
   /* -- mode -> reference and command ---------------------------------------------- */
-  const bool moving_mode = st->mode == BALBOT_MODE_TELEOP || st->mode == BALBOT_MODE_TRACK ||
-                           st->mode == BALBOT_MODE_ONBOARD;
   const uint64_t timeout_us = (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
-  if (moving_mode && now > st->last_host_us && now - st->last_host_us > timeout_us) {
+  const uint64_t host_age = now > st->last_host_us ? now - st->last_host_us : 0u;
+  if (balbot_safety_host(st->mode, host_age, timeout_us, &st->faults)) {
     /* Host lost: stop and balance in place; moving again needs a mode command. */
-    set_fault(BALBOT_FAULT_HOST_TIMEOUT, true);
     st->mode = BALBOT_MODE_BALANCE;
   }
   float ref[BALBOT_REF_N], cmd[BALBOT_CMD_N];
@@ -505,13 +474,9 @@ static void control_step(uint64_t now) {
     }
 
   /* -- safety --------------------------------------------------------------------- */
-  /* Written so that a NaN pitch counts as tilted (fabsf(NaN) > x is false). Either estimate
-   * beyond the cutoff cuts: the fused one (attitude_source 1) follows a sudden tilt through
-   * the gyro only, the IMU library's own filter through its accelerometer as well. */
-  const float cut = P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD;
-  if (!(fabsf(st->pitch) <= cut) || !(fabsf(g.lib_pitch) <= cut)) g.tilt_latched = true;
-  set_fault(BALBOT_FAULT_TILT, g.tilt_latched);
-  if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched || g.imu_latched) {
+  balbot_safety_tilt(&g.safe, st->pitch, g.lib_pitch, P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD,
+                     &st->faults);
+  if (!balbot_safety_may_drive(&g.safe, st->mode)) {
     wheels_off(now, st->mode != BALBOT_MODE_IDLE);
     return;
   }
