@@ -99,7 +99,12 @@ def render_c(path: Path | str = SPEC_PATH) -> str:
              "typedef enum {"]
     lines += [f"  {k.c_name} = {k.code}, /* {k.doc.replace('*/', '* /')} */"
               for k in kinds.values()]
-    lines += ["} emu_fault_kind_t;", "", "#endif /* BALBOT_EMU_FAULT_KINDS_H */", ""]
+    lines += ["} emu_fault_kind_t;", "",
+              "/* A kind emu_fault() accepts (the codes need not be contiguous). */",
+              "static inline int emu_fault_kind_known(int kind) {", "  switch (kind) {"]
+    lines += [f"  case {k.c_name}:" for k in kinds.values()]
+    lines += ["    return 1;", "  default:", "    return 0;", "  }", "}", "",
+              "#endif /* BALBOT_EMU_FAULT_KINDS_H */", ""]
     return "\n".join(lines)
 
 

@@ -152,6 +152,19 @@ MUTATIONS: list[Mutation] = [
              "TRANSIENT_REFUSALS = (P.ModeRefusal.NO_SENSOR_DATA_YET,)",
              ("tests/host/test_link.py",),
              "issue 22: attitude settling is a transient refusal the host asks again through"),
+    Mutation("nv-empty-only-when-erased", "firmware/core/param_store.c",
+             "const bool blank = b[1] == b[0] &&",
+             "const bool blank = (b[0] == 0xFFu || b[0] == 0u) && b[1] == b[0] &&",
+             ("tests/hil/test_emulator_eeprom_flash.py::"
+              "test_a_fresh_board_reads_empty_not_bad_crc",),
+             "issue 22: a never-written OpenCR EEPROM reads a stale stack byte, not 0xFF"),
+    Mutation("nv-commit-skips-cells-of-an-invalid-table", "firmware/core/param_store.c",
+             "if (!hal_nv_read(0, old, n) || table_state(old, vals) != "
+             "BALBOT_PROTO_PARAM_STORE_STATE_OK)",
+             "if (!hal_nv_read(0, old, n))",
+             ("tests/hil/test_emulator_eeprom_flash.py::"
+              "test_a_first_commit_writes_every_cell_and_survives_a_reboot",),
+             "issue 22: a stale read that matches must not leave a cell unwritten"),
     Mutation("fault-nan-accepted", "hil/world.py",
              "if not math.isfinite(float(vals[key])):",
              "if False:",

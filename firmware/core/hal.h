@@ -62,9 +62,11 @@ size_t hal_serial_write(const uint8_t *buf, size_t len);
 float hal_battery_voltage(void);
 
 /* Nonvolatile storage, byte addressed, hal_nv_size() bytes (0: none). OpenCR: the core's
- * EEPROM library (flash emulation, 4 KB; a write can block for a flash page erase, so the
- * core writes only on an explicit host command in mode idle). Emulator: a file
- * (`balbot emulate --eeprom FILE`). Both return false when out of range or on failure. */
+ * EEPROM library (flash emulation, 4 KB; a write can block ~1 s for a page transfer and a
+ * sector erase, so the core writes only on an explicit host command in mode idle; a
+ * never-written cell reads garbage, not 0xFF). Emulator: the same, kept in a file
+ * (`balbot emulate --eeprom FILE`). hal_nv_write writes every byte given (it skips none);
+ * both return false when out of range or on failure. */
 size_t hal_nv_size(void);
 bool hal_nv_read(size_t offset, uint8_t *buf, size_t len);
 bool hal_nv_write(size_t offset, const uint8_t *buf, size_t len);

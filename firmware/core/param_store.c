@@ -48,15 +48,14 @@ static void defaults(void) {
   S.modified = false;
 }
 
-/* Which state the storage holds; on ok, the values are in vals. */
-static uint8_t read_table(float *vals) {
-  uint8_t b[TABLE_BYTES];
-  if (hal_nv_size() < TABLE_BYTES) return BALBOT_PROTO_PARAM_STORE_STATE_NO_STORAGE;
-  if (!hal_nv_read(0, b, sizeof b)) return BALBOT_PROTO_PARAM_STORE_STATE_NO_STORAGE;
+/* Which state the table bytes b hold; on ok, the values are in vals. */
+static uint8_t table_state(const uint8_t *b, float *vals) {
   if (get32(b) != BALBOT_PARAM_STORE_MAGIC) {
-    /* an erased (0xFF) or zeroed area is empty; anything else is a damaged table */
-    bool blank = true;
-    for (size_t i = 0; i < 4; ++i) blank = blank && (b[i] == 0xFFu || b[i] == 0u);
+    /* No table was ever stored when the magic's four bytes read alike: erased (0xFF),
+     * zeroed, or never written on the OpenCR, whose drv_eeprom_read_byte then returns its
+     * uninitialised stack variable, the same stale byte for every such cell. Anything
+     * else is a damaged table. */
+    const bool blank = b[1] == b[0] && b[2] == b[0] && b[3] == b[0];
     return blank ? BALBOT_PROTO_PARAM_STORE_STATE_EMPTY : BALBOT_PROTO_PARAM_STORE_STATE_BAD_CRC;
   }
   const size_t body = BALBOT_PARAM_STORE_HEADER + 4u * BALBOT_PARAM_COUNT;
@@ -69,6 +68,41 @@ static uint8_t read_table(float *vals) {
     memcpy(&vals[i], &u, sizeof u);
   }
   return BALBOT_PROTO_PARAM_STORE_STATE_OK;
+}
+
+/* Which state the storage holds; on ok, the values are in vals. */
+static uint8_t read_table(float *vals) {
+  uint8_t b[TABLE_BYTES];
+  if (hal_nv_size() < TABLE_BYTES) return BALBOT_PROTO_PARAM_STORE_STATE_NO_STORAGE;
+  if (!hal_nv_read(0, b, sizeof b)) return BALBOT_PROTO_PARAM_STORE_STATE_NO_STORAGE;
+  return table_state(b, vals);
+}
+
+/* hal_nv_write writes every byte it is given (flash wear: one page entry each). Over a
+ * valid stored table only the bytes that differ need writing, and the CRC (so that every
+ * commit exercises the write: a dead EEPROM is reported even for an unchanged table); over
+ * anything else every byte is written: a never-written cell may read (stale) as the very
+ * value wanted, and skipping it would leave it unwritten, reading something else after the
+ * next boot. */
+static bool write_table(const uint8_t *b, size_t n) {
+  uint8_t old[TABLE_BYTES];
+  float vals[BALBOT_PARAM_COUNT];
+  if (!hal_nv_read(0, old, n) || table_state(old, vals) != BALBOT_PROTO_PARAM_STORE_STATE_OK)
+    return hal_nv_write(0, b, n);
+  old[n - 2u] = (uint8_t)~b[n - 2u];
+  old[n - 1u] = (uint8_t)~b[n - 1u];
+  size_t i = 0;
+  while (i < n) {
+    if (old[i] == b[i]) {
+      i++;
+      continue;
+    }
+    size_t j = i;
+    while (j < n && old[j] != b[j]) j++;
+    if (!hal_nv_write(i, b + i, j - i)) return false;
+    i = j;
+  }
+  return true;
 }
 
 void balbot_param_store_load(void) {
@@ -112,7 +146,7 @@ bool balbot_param_store_commit(void) {
   const size_t body = sizeof b - 2u;
   put16(b + body, crc(b, body));
   uint8_t back[TABLE_BYTES];
-  if (!hal_nv_write(0, b, sizeof b) || !hal_nv_read(0, back, sizeof back) ||
+  if (!write_table(b, sizeof b) || !hal_nv_read(0, back, sizeof back) ||
       memcmp(b, back, sizeof b) != 0) {
     S.state = BALBOT_PROTO_PARAM_STORE_STATE_WRITE_FAILED;
     return false;

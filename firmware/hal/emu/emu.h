@@ -75,11 +75,23 @@ size_t emu_host_exchanges(size_t n, const uint64_t *t_us, const uint8_t *rx,
                           const uint32_t *rx_off, uint8_t *tx, size_t tx_max, uint32_t *tx_marks,
                           uint64_t *now_us);
 
-/* EEPROM (hal_nv_*): EMU_NV_SIZE bytes like the OpenCR's emulation (4 KB). After emu_init,
- * before the firmware boots: load it from ``path`` (a missing file is an erased EEPROM, a
- * shorter one is padded with 0xFF) and write every hal_nv_write through to it. NULL or ""
- * keeps it in RAM. Returns 0, or -1 when the file cannot be read. */
+/* EEPROM (hal_nv_*): EMU_NV_SIZE bytes like the OpenCR core's flash emulation
+ * (variants/OpenCR/hw/driver/drv_eeprom.c, 4 KB). A never-written cell does not read 0xFF:
+ * drv_eeprom_read_byte returns its uninitialised stack variable, which EE_ReadVariable
+ * leaves alone when the address has no entry, i.e. what the previous read left in that
+ * slot (emulated: the last written cell's value a read returned, at first a byte of the
+ * seed). Every byte written takes one 4-byte entry of the 32 KB page (8191 entries); a
+ * write to a full page first copies every written cell to the other page and erases the
+ * full sector (EE_PageTransfer): the CPU stalls EMU_NV_TRANSFER_US. After emu_init, before
+ * the firmware boots: load it from ``path`` (every cell of a file counts as written; a
+ * shorter file is padded with 0xFF; a missing file is a fresh board) and write every
+ * hal_nv_write through to it. NULL or "" keeps it in RAM (a fresh board). Returns 0, or -1
+ * when the file cannot be read. */
 #define EMU_NV_SIZE 4096
+#define EMU_NV_PAGE_ENTRIES 8191u /* (PAGE_SIZE 0x8000 - the page status word) / 4 */
+/* page transfer (4096 EE_ReadVariable scans of the full page) + a 32 KB sector erase: about
+ * 1 s, issue 22's estimate from drv_eeprom.c and the STM32F7 datasheet's erase time */
+#define EMU_NV_TRANSFER_US 1000000u
 int emu_nv_file(const char *path);
 
 /* Faults. Times are simulated microseconds; an event in the past applies now. */
@@ -119,6 +131,7 @@ typedef struct {
    * sees: wait for the next control step + actuation latency) */
   uint64_t rx_to_actuation_us, rx_to_actuation_count;
   uint64_t usb_writes_refused;  /* hal_serial_write calls refused (full ring / no host) */
+  uint64_t nv_page_transfers;   /* EEPROM page transfers + sector erases (each a CPU stall) */
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 /* The gyro bias random walk's standard Wiener process per axis (x, y, z; sqrt(s)) now: the

@@ -77,6 +77,11 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_HOST_CLOSED:
     w->host_closed = e->a != 0.0;
     break;
+  case EMU_F_EEPROM_PAGE: /* drv_eeprom.c: the next write to a full page transfers it */
+    w->nv_page_used = e->a <= 0.0 ? 0u
+                      : e->a >= (double)EMU_NV_PAGE_ENTRIES ? EMU_NV_PAGE_ENTRIES
+                                                             : (uint32_t)e->a;
+    break;
   default:
     break;
   }
@@ -95,7 +100,7 @@ void emu_apply_due_events(void) {
 
 int emu_fault(uint64_t t_us, int kind, double a, double b) {
   emu_world_t *w = &emu_w;
-  if (kind < EMU_F_PUSH || kind > EMU_F_HOST_CLOSED) return -1;
+  if (!emu_fault_kind_known(kind)) return -1;
   /* reuse a finished slot so a long session can inject any number of faults */
   int slot = -1;
   for (int i = 0; i < w->n_events; i++)

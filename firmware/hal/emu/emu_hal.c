@@ -138,16 +138,36 @@ float hal_battery_voltage(void) { return (float)emu_w.supply_v; } /* the sagging
 size_t hal_nv_size(void) { return sizeof emu_w.nv; }
 
 bool hal_nv_read(size_t offset, uint8_t *buf, size_t len) {
-  if (offset > sizeof emu_w.nv || len > sizeof emu_w.nv - offset) return false;
-  memcpy(buf, emu_w.nv + offset, len);
+  emu_world_t *w = &emu_w;
+  if (offset > sizeof w->nv || len > sizeof w->nv - offset) return false;
+  for (size_t i = 0; i < len; i++) { /* EEPROM.read per byte (drv_eeprom_read_byte) */
+    if (w->nv_written[offset + i]) w->nv_stale = w->nv[offset + i];
+    buf[i] = w->nv_stale; /* a never-written cell: the slot's previous value */
+  }
   return true;
+}
+
+/* One EEPROM.write (EE_WriteVariable): an entry in the valid page, or a page transfer and a
+ * sector erase first when it is full (the CPU blocks meanwhile). */
+static void nv_write_byte(size_t addr, uint8_t v) {
+  emu_world_t *w = &emu_w;
+  if (w->nv_page_used >= EMU_NV_PAGE_ENTRIES) {
+    uint32_t live = 0;
+    for (size_t i = 0; i < EMU_NV_SIZE; i++) live += w->nv_written[i] && i != addr;
+    w->nv_page_used = live;
+    w->stats.nv_page_transfers++;
+    emu_advance_to(w->now_us + EMU_NV_TRANSFER_US);
+  }
+  w->nv[addr] = v;
+  w->nv_written[addr] = true;
+  w->nv_page_used++;
 }
 
 /* Written through to the --eeprom file (whole image: the file is the EEPROM). */
 bool hal_nv_write(size_t offset, const uint8_t *buf, size_t len) {
   emu_world_t *w = &emu_w;
   if (offset > sizeof w->nv || len > sizeof w->nv - offset) return false;
-  memcpy(w->nv + offset, buf, len);
+  for (size_t i = 0; i < len; i++) nv_write_byte(offset + i, buf[i]);
   if (w->nv_path[0] == '\0') return true;
   FILE *f = fopen(w->nv_path, "wb");
   if (f == NULL) return false;

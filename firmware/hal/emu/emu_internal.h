@@ -87,7 +87,10 @@ typedef struct {
   size_t rec_head, rec_len;
   uint64_t next_record_us;
   emu_stats_t stats;
-  uint8_t nv[EMU_NV_SIZE]; /* EEPROM emulation (hal_nv_*), erased = 0xFF */
+  uint8_t nv[EMU_NV_SIZE]; /* EEPROM emulation (hal_nv_*): the cells' latest values */
+  bool nv_written[EMU_NV_SIZE]; /* the cell has an entry in the page (else: a stale read) */
+  uint8_t nv_stale;        /* drv_eeprom_read_byte's uninitialised read_value slot */
+  uint32_t nv_page_used;   /* entries of the valid page in use */
   char nv_path[1024];      /* its file (emu_nv_file), "" = RAM only */
 } emu_world_t;
 

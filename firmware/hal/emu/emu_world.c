@@ -135,7 +135,10 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   for (int i = 0; i < EMU_NUM_SERVOS; i++)
     emu_servo_reset(&w->servo[i], cfg->dxl_id[i], i < 2, cfg);
   w->next_record_us = cfg->record_every_us;
-  memset(w->nv, 0xFF, sizeof w->nv); /* erased */
+  memset(w->nv, 0xFF, sizeof w->nv); /* a fresh board: no cell written */
+  memset(w->nv_written, 0, sizeof w->nv_written);
+  w->nv_stale = (uint8_t)((cfg->seed * 0x9E3779B97F4A7C15ull) >> 56); /* whatever was there */
+  w->nv_page_used = 0;
   memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
   w->next_imu_us = emu_plant_imu_period_us;
   w->d[5] = w->battery_v;
@@ -146,6 +149,8 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
 int emu_nv_file(const char *path) {
   emu_world_t *w = &emu_w;
   memset(w->nv, 0xFF, sizeof w->nv);
+  memset(w->nv_written, 0, sizeof w->nv_written);
+  w->nv_page_used = 0;
   w->nv_path[0] = '\0';
   if (path == NULL || path[0] == '\0') return 0;
   if (strlen(path) >= sizeof w->nv_path) return -1;
@@ -155,6 +160,10 @@ int emu_nv_file(const char *path) {
     const int bad = ferror(f);
     fclose(f);
     if (bad) return -1;
+    /* a stored image: every cell has its entry (the page is compacted, as after a
+     * transfer) */
+    memset(w->nv_written, 1, sizeof w->nv_written);
+    w->nv_page_used = EMU_NV_SIZE;
   }
   strcpy(w->nv_path, path);
   return 0;

@@ -240,8 +240,10 @@ size_t hal_serial_write(const uint8_t *buf, size_t len) {
 
 float hal_battery_voltage(void) { return getPowerInVoltage(); }
 
-/* The core's EEPROM library: 4 KB of flash emulation (variants/OpenCR/hw/driver/drv_eeprom.c);
- * update() writes only the bytes that differ (each write may erase/copy a flash page). */
+/* The core's EEPROM library: 4 KB of flash emulation (variants/OpenCR/hw/driver/drv_eeprom.c).
+ * write(), not update(): update() compares with read(), which for a never-written cell
+ * returns an uninitialised stack byte, so it may skip a cell that was never written;
+ * param_store.c writes only the bytes that differ when the stored table is valid. */
 size_t hal_nv_size(void) { return EEPROM.length(); }
 
 bool hal_nv_read(size_t offset, uint8_t *buf, size_t len) {
@@ -254,7 +256,7 @@ bool hal_nv_read(size_t offset, uint8_t *buf, size_t len) {
 bool hal_nv_write(size_t offset, const uint8_t *buf, size_t len) {
   const size_t n = EEPROM.length();
   if (offset > n || len > n - offset) return false;
-  for (size_t i = 0; i < len; ++i) EEPROM.update((int)(offset + i), buf[i]);
+  for (size_t i = 0; i < len; ++i) EEPROM.write((int)(offset + i), buf[i]);
   return true; /* the core reads the table back to check it */
 }
 

@@ -154,13 +154,14 @@ int main() {
   CHECK(hal_serial_write(frame, 149) == 149, "149 B refused with 150 free");
   CHECK(model.now_us == t0, "a write waited %u us", (unsigned)(model.now_us - t0));
 
-  /* nonvolatile storage on the EEPROM library: bounded, and only changed bytes written */
+  /* nonvolatile storage on the EEPROM library: bounded, and every byte written (issue 22:
+   * EEPROM.update compares with a read that, for a never-written cell, is garbage) */
   CHECK(hal_nv_size() == 4096u, "nv size %u", (unsigned)hal_nv_size());
   const uint8_t table[4] = {1, 2, 3, 0xFF};
   memset(model.eeprom, 0xFF, sizeof model.eeprom);
   model.eeprom_byte_writes = 0;
   CHECK(hal_nv_write(100, table, 4), "nv write");
-  CHECK(model.eeprom_byte_writes == 3u, "%u EEPROM bytes written, 3 differ",
+  CHECK(model.eeprom_byte_writes == 4u, "%u EEPROM bytes written, 4 given",
         model.eeprom_byte_writes);
   uint8_t back[4] = {0, 0, 0, 0};
   CHECK(hal_nv_read(100, back, 4) && memcmp(back, table, 4) == 0, "nv read back");
