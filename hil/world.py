@@ -65,7 +65,8 @@ class EmuStats(C.Structure):
         "host_rx_dropped", "host_rx_overflow", "host_rx_garbled", "host_tx_bytes",
         "host_tx_overflow", "last_goal_write_us", "last_goal_apply_us", "last_rx_us",
         "records_dropped", "rx_to_actuation_us", "rx_to_actuation_count",
-        "usb_writes_refused", "nv_page_transfers")]
+        "usb_writes_refused", "nv_page_transfers", "board_resets", "bus_watchdog_trips",
+        "hang_us")]
 
 
 def _index(names: list[str], name: str) -> int:

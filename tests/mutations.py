@@ -165,6 +165,26 @@ MUTATIONS: list[Mutation] = [
              ("tests/hil/test_emulator_eeprom_flash.py::"
               "test_a_first_commit_writes_every_cell_and_survives_a_reboot",),
              "issue 22: a stale read that matches must not leave a cell unwritten"),
+    Mutation("bus-watchdog-never-set", "firmware/core/balbot.c",
+             "(void)hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);",
+             "(void)0;",
+             ("tests/hil/test_emulator_hang.py",
+              "tests/firmware/test_core.py::test_core["
+              "the_watchdogs_are_started_refreshed_and_set_on_arming]"),
+             "issue 22: a hung board left the wheels at their last goal velocity"),
+    Mutation("iwdg-never-started", "firmware/core/balbot.c",
+             "  hal_watchdog_start(IWDG_TIMEOUT_MS);\n",
+             "",
+             ("tests/hil/test_emulator_hang.py",
+              "tests/firmware/test_core.py::test_core["
+              "the_watchdogs_are_started_refreshed_and_set_on_arming]"),
+             "issue 22: the core's wdg driver was never started: a hang never resets"),
+    Mutation("torque-not-verified", "firmware/core/balbot.c",
+             "if (hal_motors_torque_read(&on) && (on & ALL_MOTORS) != ALL_MOTORS) "
+             "g.torque_known = false;",
+             "(void)on;",
+             ("tests/hil/test_emulator_torque_verify.py",),
+             "issue 22: a lost torque-on (sync write, no status) left a wheel limp"),
     Mutation("fault-nan-accepted", "hil/world.py",
              "if not math.isfinite(float(vals[key])):",
              "if False:",

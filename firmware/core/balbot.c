@@ -28,9 +28,16 @@
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
 #define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
+#define TORQUE_VERIFY_STEPS 8u   /* armed: Torque Enable read back every 8 periods (40 ms) */
 #define BATTERY_TAU_S 1.0f       /* low-pass of the battery reading */
 #define BATTERY_HYST_V 0.2f      /* the low-battery flag clears this much above the limit */
 #define ALL_MOTORS ((uint8_t)((1u << HAL_NUM_MOTORS) - 1u))
+/* A hung board must stop the wheels by itself: the wheels' Bus Watchdog (100 ms of bus
+ * silence: the loop writes goals every period, so only a hang is that silent) and the
+ * independent watchdog, refreshed after each control step. Its timeout must exceed the
+ * longest healthy stall: an EEPROM page transfer + sector erase (~1 s, hal.h). */
+#define BUS_WATCHDOG_UNITS 5u    /* x 20 ms */
+#define IWDG_TIMEOUT_MS 2000u
 
 typedef struct {
   uint64_t t_us; /* robot time the point refers to */
@@ -63,6 +70,7 @@ static struct {
   uint64_t overrun_until_us;
   float battery_filt;
   bool torque_known, wheels_cmd_on, knees_cmd_on;
+  unsigned torque_check;       /* armed steps since the last Torque Enable read-back */
   uint64_t torque_sent_us;     /* when the last torque write went out */
 } g;
 
@@ -86,6 +94,7 @@ void balbot_init(void) {
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   balbot_link_init();
+  hal_watchdog_start(IWDG_TIMEOUT_MS);
 }
 
 /* ---- commands ---------------------------------------------------------------------- */
@@ -300,6 +309,9 @@ static void apply_torque(uint64_t now, bool wheels, bool knees) {
    * lost. Remembered only once the write went out: a failed write is retried next period. */
   const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
   if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
+  /* arming the wheels: (re)start their Bus Watchdog first (one tripped while the board
+   * stalled in idle refuses goals until written again) */
+  if (wheels && !(g.torque_known && g.wheels_cmd_on)) (void)hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
   if (hal_motors_torque(wheels, knees)) {
     g.torque_known = true;
     g.wheels_cmd_on = wheels;
@@ -493,6 +505,13 @@ static void control_step(uint64_t now) {
   }
   apply_torque(now, true, true);
   (void)hal_motors_write(wheel, knee);
+  /* Torque-on went out as a sync write (no status packet): read it back every few periods
+   * and send it again when a servo did not take it (a lost packet, a servo that rebooted). */
+  if (++g.torque_check >= TORQUE_VERIFY_STEPS) {
+    g.torque_check = 0;
+    uint8_t on = 0;
+    if (hal_motors_torque_read(&on) && (on & ALL_MOTORS) != ALL_MOTORS) g.torque_known = false;
+  }
   memcpy(st->wheel_goal, wheel, sizeof wheel);
   memcpy(st->knee_goal, knee, sizeof knee);
   st->wheels_on = g.wheels_cmd_on;
@@ -518,6 +537,7 @@ void balbot_poll(void) {
   g.next_us = start + BALBOT_CONTROL_PERIOD_US;
   set_fault(BALBOT_FAULT_OVERRUN, now < g.overrun_until_us);
   control_step(now);
+  hal_watchdog_refresh(); /* a loop that runs its steps is a healthy one */
   const uint64_t end = hal_time_us();
   if (end > g.next_us) { /* this step itself ran past its period */
     g.st.overruns++;

@@ -47,8 +47,12 @@ typedef struct {
 bool hal_motors_read(hal_motors_t *out);
 /* One group (sync) write: wheel goal velocities (units), knee goal positions (ticks). */
 bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]);
-/* Torque Enable of the wheel pair and of the knee pair. */
+/* Torque Enable of the wheel pair and of the knee pair. A sync write has no status packet:
+ * true means the bytes left, not that every servo heard them (read them back). */
 bool hal_motors_torque(bool wheels_on, bool knees_on);
+/* One group (sync) read of Torque Enable (64): bit i of *on set when motor i's torque is on.
+ * false when a servo did not answer (*on then has the bits of those that did). */
+bool hal_motors_torque_read(uint8_t *on);
 
 /* Host serial link (USB CDC on the OpenCR). Neither call ever blocks.
  * hal_serial_write is all or nothing, like the OpenCR core's CDC_Itf_Write: it returns len
@@ -60,6 +64,18 @@ size_t hal_serial_write(const uint8_t *buf, size_t len);
 
 /* Battery voltage in volts (OpenCR: the board's supply measurement). */
 float hal_battery_voltage(void);
+
+/* Independent watchdog. OpenCR: the STM32 IWDG through the core's wdg driver
+ * (variants/OpenCR/hw/driver/wdg.c: 1 ms ticks, at most 4095 ms); once started it cannot be
+ * stopped and resets the board when not refreshed within the timeout. */
+void hal_watchdog_start(uint32_t timeout_ms);
+void hal_watchdog_refresh(void);
+
+/* The wheels' Bus Watchdog (XM430 control table address 98, 20 ms units, 1..127, 0 off;
+ * XM430-W350 e-manual): a wheel that hears no packet for that long stops by itself (Goal
+ * Velocity 0) and refuses goals until the watchdog is written again. A tripped one (it
+ * reads 0xFF) is cleared with 0 first. false: a wheel did not acknowledge. */
+bool hal_motors_bus_watchdog(uint8_t units_20ms);
 
 /* Nonvolatile storage, byte addressed, hal_nv_size() bytes (0: none). OpenCR: the core's
  * EEPROM library (flash emulation, 4 KB; a write can block ~1 s for a page transfer and a

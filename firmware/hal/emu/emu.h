@@ -132,6 +132,9 @@ typedef struct {
   uint64_t rx_to_actuation_us, rx_to_actuation_count;
   uint64_t usb_writes_refused;  /* hal_serial_write calls refused (full ring / no host) */
   uint64_t nv_page_transfers;   /* EEPROM page transfers + sector erases (each a CPU stall) */
+  uint64_t board_resets;        /* the IWDG reset the board (after EMU_F_HANG) */
+  uint64_t bus_watchdog_trips;  /* servos stopped by their Bus Watchdog (address 98) */
+  uint64_t hang_us;             /* when the last EMU_F_HANG took the CPU */
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 /* The gyro bias random walk's standard Wiener process per axis (x, y, z; sqrt(s)) now: the

@@ -77,6 +77,13 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_HOST_CLOSED:
     w->host_closed = e->a != 0.0;
     break;
+  case EMU_F_TORQUE_LOST:
+    if (role >= 0 && role < EMU_NUM_SERVOS) w->servo[role].torque_lost++;
+    break;
+  case EMU_F_HANG:
+    w->hung = true;
+    w->stats.hang_us = e->t_us;
+    break;
   case EMU_F_EEPROM_PAGE: /* drv_eeprom.c: the next write to a full page transfers it */
     w->nv_page_used = e->a <= 0.0 ? 0u
                       : e->a >= (double)EMU_NV_PAGE_ENTRIES ? EMU_NV_PAGE_ENTRIES

@@ -40,6 +40,7 @@ bool hal_motors_read(hal_motors_t *out) {
   /* Sync Read of 8 bytes from Present Velocity (128..135) of the four IDs */
   emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
   w->stats.bus_reads++;
+  emu_servos_heard();
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     const emu_servo_t *s = &w->servo[i];
     if (!emu_servo_hears(i)) {
@@ -67,6 +68,38 @@ bool hal_motors_read(hal_motors_t *out) {
 static void sync_write_time(uint32_t n, uint32_t len) {
   emu_advance_to(emu_w.now_us + bus_us(DXL_FRAME + 4 + n * (1 + len)));
   emu_w.stats.bus_writes++;
+  emu_servos_heard();
+}
+
+void hal_watchdog_start(uint32_t timeout_ms) {
+  emu_world_t *w = &emu_w;
+  w->iwdg_on = true; /* wdg_setup: 1 kHz ticks, a 12-bit reload */
+  w->iwdg_timeout_us = (uint64_t)(timeout_ms > 4095u ? 4095u : timeout_ms) * 1000u;
+  w->iwdg_last_us = w->now_us;
+}
+
+void hal_watchdog_refresh(void) { emu_w.iwdg_last_us = emu_w.now_us; }
+
+/* Two Write instructions per wheel (0, then the value), each with a status packet. */
+bool hal_motors_bus_watchdog(uint8_t units_20ms) {
+  emu_world_t *w = &emu_w;
+  bool ok = true;
+  for (int i = 0; i < 2; i++) {
+    for (int k = 0; k < 2; k++) {
+      emu_advance_to(w->now_us + bus_us(DXL_FRAME + 2 + 1));
+      w->stats.bus_writes++;
+      if (!emu_servo_hears(i)) {
+        emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+        ok = false;
+        break;
+      }
+      emu_servo_t *s = &w->servo[i];
+      s->last_rx_us = w->now_us;
+      s->ct[XM430_ADDR_BUS_WATCHDOG] = k == 0 ? 0u : units_20ms;
+      emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] + bus_us(DXL_FRAME + 1));
+    }
+  }
+  return ok;
 }
 
 bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]) {
@@ -97,24 +130,45 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   return true;
 }
 
+/* A Sync Write has no status packet (Protocol 2.0): the SDK's syncWriteTxOnly succeeds once
+ * the bytes left, whoever heard them; so does this. */
 bool hal_motors_torque(bool wheels_on, bool knees_on) {
   emu_world_t *w = &emu_w;
   sync_write_time(HAL_NUM_MOTORS, 1); /* Torque Enable (64) of all four */
-  bool ok = true;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     emu_servo_t *s = &w->servo[i];
     const bool on = i < 2 ? wheels_on : knees_on;
-    if (!emu_servo_hears(i)) {
-      ok = false;
+    if (!emu_servo_hears(i)) continue;
+    if (on && s->torque_lost > 0) { /* this torque-on never reached it */
+      s->torque_lost--;
       continue;
     }
     /* a servo in overload shutdown refuses torque until rebooted; turning it off is immediate
      * (safety path: no actuation latency) */
-    if (on && s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS]) {
+    if (on && s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS]) continue;
+    s->ct[XM430_ADDR_TORQUE_ENABLE] = on ? 1u : 0u;
+  }
+  return true;
+}
+
+/* Sync Read of Torque Enable (1 byte) of the four; a silent servo costs the bus timeout. */
+bool hal_motors_torque_read(uint8_t *on) {
+  emu_world_t *w = &emu_w;
+  *on = 0;
+  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
+  w->stats.bus_reads++;
+  emu_servos_heard();
+  bool ok = true;
+  for (int i = 0; i < HAL_NUM_MOTORS; i++) {
+    const emu_servo_t *s = &w->servo[i];
+    if (!emu_servo_hears(i)) {
+      emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+      w->stats.bus_timeouts++;
       ok = false;
       continue;
     }
-    s->ct[XM430_ADDR_TORQUE_ENABLE] = on ? 1u : 0u;
+    if (s->ct[XM430_ADDR_TORQUE_ENABLE]) *on |= (uint8_t)(1u << i);
+    emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] + bus_us(DXL_FRAME + 1 + 1));
   }
   return ok;
 }

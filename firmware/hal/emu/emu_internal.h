@@ -24,6 +24,8 @@ typedef struct {
   uint8_t ct[EMU_CT_SIZE];
   bool present; /* on the bus and powered (a hardware error, e.g. overload, is latched in
                  * the table's Hardware Error Status until a reboot, as on the servo) */
+  uint64_t last_rx_us; /* the last instruction packet it heard (its Bus Watchdog counts) */
+  unsigned torque_lost; /* EMU_F_TORQUE_LOST: torque-on packets still to be lost */
 } emu_servo_t;
 
 typedef struct {
@@ -91,6 +93,9 @@ typedef struct {
   bool nv_written[EMU_NV_SIZE]; /* the cell has an entry in the page (else: a stale read) */
   uint8_t nv_stale;        /* drv_eeprom_read_byte's uninitialised read_value slot */
   uint32_t nv_page_used;   /* entries of the valid page in use */
+  bool hung;               /* EMU_F_HANG: the CPU spins in a fault handler, no poll runs */
+  bool iwdg_on;            /* the STM32 IWDG (hal_watchdog_start; only a reset stops it) */
+  uint64_t iwdg_timeout_us, iwdg_last_us;
   char nv_path[1024];      /* its file (emu_nv_file), "" = RAM only */
 } emu_world_t;
 
@@ -109,6 +114,7 @@ static inline uint32_t emu_ct_get(const uint8_t *t, uint16_t addr, int len) {
 
 /* emu_world.c */
 void emu_advance_to(uint64_t t_us);
+void emu_board_reset(void); /* the IWDG fired: reboot the OpenCR (setup, balbot_init) */
 /* emu_rng.c */
 void emu_rng_seed(emu_rng_t *r, uint64_t seed);
 uint64_t emu_rng_next(emu_rng_t *r);
@@ -117,6 +123,8 @@ double emu_rng_normal(emu_rng_t *r);
 /* emu_servos.c */
 void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg);
 bool emu_servo_hears(int role); /* answers the firmware's packets */
+void emu_servos_heard(void);    /* every servo that hears gets a packet now (broadcast) */
+void emu_servo_bus_watchdog(int role, uint64_t t_us); /* trips it after its timeout */
 int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
 void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
 /* emu_usb.c */

@@ -63,6 +63,27 @@ bool emu_servo_poke(int role, uint16_t addr, uint16_t len, const uint8_t *data) 
   return true;
 }
 
+void emu_servos_heard(void) {
+  for (int i = 0; i < EMU_NUM_SERVOS; i++)
+    if (emu_servo_hears(i)) emu_w.servo[i].last_rx_us = emu_w.now_us;
+}
+
+/* XM430 e-manual, Bus Watchdog (98): with a value of 1..127 (x 20 ms), a servo that receives
+ * no instruction packet for that long stops (velocity mode: Goal Velocity 0; position mode:
+ * it holds where it is), sets the item to 0xFF (-1, Bus Watchdog Error) and refuses goal
+ * writes until 0 is written. */
+void emu_servo_bus_watchdog(int role, uint64_t t_us) {
+  emu_servo_t *s = &emu_w.servo[role];
+  const uint8_t wd = s->ct[XM430_ADDR_BUS_WATCHDOG];
+  if (wd == 0u || wd > 127u || !s->present || t_us < s->last_rx_us ||
+      t_us - s->last_rx_us <= (uint64_t)wd * 20000u)
+    return;
+  s->ct[XM430_ADDR_BUS_WATCHDOG] = 0xFFu;
+  if (role < 2) emu_ct_set_s32(s, XM430_ADDR_GOAL_VELOCITY, 0);
+  else emu_ct_set_s32(s, XM430_ADDR_GOAL_POSITION, emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION));
+  emu_w.stats.bus_watchdog_trips++;
+}
+
 bool emu_servo_hears(int role) {
   const emu_servo_t *s = &emu_w.servo[role];
   return s->present && s->ct[XM430_ADDR_ID] == emu_w.cfg.dxl_id[role] &&

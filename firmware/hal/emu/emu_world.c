@@ -63,9 +63,10 @@ static void plant_step(void) {
   /* goals whose actuation time has come (queued by hal_motors_write) */
   while (w->pend_len > 0 && w->pend[w->pend_head].t_apply <= w->t_x) {
     const emu_pending_t *p = &w->pend[w->pend_head];
-    for (int i = 0; i < 2; i++) {
-      if (p->reached & (1u << i)) emu_ct_set_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY, p->wheel[i]);
-      if (p->reached & (1u << (2 + i)))
+    for (int i = 0; i < 2; i++) { /* a servo whose Bus Watchdog tripped refuses goals */
+      if ((p->reached & (1u << i)) && w->servo[i].ct[XM430_ADDR_BUS_WATCHDOG] != 0xFFu)
+        emu_ct_set_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY, p->wheel[i]);
+      if ((p->reached & (1u << (2 + i))) && w->servo[2 + i].ct[XM430_ADDR_BUS_WATCHDOG] != 0xFFu)
         emu_ct_set_s32(&w->servo[2 + i], XM430_ADDR_GOAL_POSITION, p->knee[i]);
     }
     w->stats.last_goal_apply_us = w->t_x;
@@ -77,6 +78,7 @@ static void plant_step(void) {
     w->pend_len--;
   }
   emu_apply_due_events();
+  for (int i = 0; i < EMU_NUM_SERVOS; i++) emu_servo_bus_watchdog(i, w->t_x);
   for (int i = 0; i < 2; i++) {
     w->u[i] = (double)emu_ct_get_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY);
     w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], XM430_ADDR_GOAL_POSITION);
@@ -179,12 +181,40 @@ void emu_boot(void) {
   balbot_init();
 }
 
+/* The IWDG fired: the OpenCR resets. setup() runs again: the DynamixelSDK's port handler
+ * switches the bus power off and on (the servos power-cycle: RAM items back to their
+ * defaults, torque off; the EEPROM area kept, here re-made from the configuration), the USB
+ * CDC re-enumerates (both rings empty), cIMU calibrates again, then balbot_init. */
+void emu_board_reset(void) {
+  emu_world_t *w = &emu_w;
+  w->hung = false;
+  w->iwdg_on = false;
+  w->stats.board_resets++;
+  for (int i = 0; i < EMU_NUM_SERVOS; i++) {
+    const bool present = w->servo[i].present;
+    emu_servo_reset(&w->servo[i], w->cfg.dxl_id[i], i < 2, &w->cfg);
+    w->servo[i].present = present;
+  }
+  w->pend_len = 0;
+  w->rx.len = w->rx.head = 0;
+  w->tx.len = w->tx.head = 0;
+  w->imu_ready = false;
+  memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
+  emu_boot();
+}
+
 uint64_t emu_run_until(uint64_t t_us) {
   emu_world_t *w = &emu_w;
   const uint64_t q = w->cfg.poll_us;
   while (w->now_us < t_us) {
-    balbot_poll();
-    w->stats.polls++;
+    if (w->iwdg_on && w->now_us - w->iwdg_last_us >= w->iwdg_timeout_us) {
+      emu_board_reset();
+      continue;
+    }
+    if (!w->hung) { /* a hung CPU runs no loop (HardFault_Handler spins: stm32f7xx_it.c) */
+      balbot_poll();
+      w->stats.polls++;
+    }
     /* a poll costs no simulated time unless the HAL spent some on the bus; either way the
      * next poll is at the next quantum boundary, so the schedule is independent of how the
      * caller chunks its run_until calls */

@@ -44,6 +44,7 @@
 extern "C" {
 #include <usbd_cdc_interface.h> /* a C header without extern "C" of its own */
 }
+#include <wdg.h> /* the core's IWDG driver (variants/OpenCR/hw/driver/wdg.c) */
 
 namespace {
 
@@ -213,6 +214,44 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   const bool k = write_pair(ADDR_GOAL_POSITION, IDS[HAL_KNEE_L], knee_goal_position[0],
                             IDS[HAL_KNEE_R], knee_goal_position[1]);
   return w && k;
+}
+
+/* A Sync Read of Torque Enable (1 byte): the check that a torque sync write arrived. */
+bool hal_motors_torque_read(uint8_t *on) {
+  *on = 0;
+  if (!bus_ok) return false;
+  uint8_t ids[HAL_NUM_MOTORS];
+  memcpy(ids, IDS, sizeof ids);
+  if (packet->syncReadTx(port, XM430_ADDR_TORQUE_ENABLE, 1, ids, HAL_NUM_MOTORS) != COMM_SUCCESS)
+    return false;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+    uint8_t data = 0, err = 0;
+    if (packet->readRx(port, IDS[i], 1, &data, &err) != COMM_SUCCESS) return false; /* as above */
+    if (data != 0) *on = (uint8_t)(*on | (1u << i));
+  }
+  return true;
+}
+
+/* wdg_setup(reload): prescaler 32 on the 32 kHz LSI, 1 ms a tick, 12-bit reload; starts it. */
+void hal_watchdog_start(uint32_t timeout_ms) {
+  (void)wdg_setup(timeout_ms > 4095u ? 4095u : timeout_ms);
+}
+
+void hal_watchdog_refresh(void) { (void)wdg_refresh(); }
+
+bool hal_motors_bus_watchdog(uint8_t units_20ms) {
+  if (!bus_ok) return false;
+  bool ok = true;
+  for (int i = 0; i < 2; ++i) { /* 0 first: clears a tripped one (Bus Watchdog Error) */
+    uint8_t err = 0;
+    ok = packet->write1ByteTxRx(port, IDS[i], XM430_ADDR_BUS_WATCHDOG, 0, &err) == COMM_SUCCESS &&
+         ok;
+    err = 0;
+    ok = packet->write1ByteTxRx(port, IDS[i], XM430_ADDR_BUS_WATCHDOG, units_20ms, &err) ==
+             COMM_SUCCESS &&
+         err == 0 && ok;
+  }
+  return ok;
 }
 
 bool hal_motors_torque(bool wheels_on, bool knees_on) {

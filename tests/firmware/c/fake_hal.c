@@ -87,6 +87,21 @@ bool hal_motors_write(const int32_t wheel[2], const int32_t knee[2]) {
   return true;
 }
 
+void hal_watchdog_start(uint32_t timeout_ms) { fake.iwdg_timeout_ms = timeout_ms; }
+void hal_watchdog_refresh(void) { fake.iwdg_refreshes++; }
+
+bool hal_motors_bus_watchdog(uint8_t units_20ms) {
+  fake.bus_watchdog = units_20ms;
+  fake.bus_watchdog_writes++;
+  return true;
+}
+
+bool hal_motors_torque_read(uint8_t *on) {
+  fake.torque_reads++;
+  *on = (uint8_t)((fake.wheels_on ? 0x03u : 0u) | (fake.knees_on ? 0x0Cu : 0u));
+  return true;
+}
+
 bool hal_motors_torque(bool wheels_on, bool knees_on) {
   fake.torque_calls++;
   if (fake.torque_lost > 0) { /* a sync write has no status packet: sent, not received */

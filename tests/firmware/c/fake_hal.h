@@ -23,6 +23,10 @@ typedef struct {
   size_t tx_len, tx_free;      /* tx_free: bytes the USB buffer accepts right now */
   size_t refused_writes;       /* writes refused whole (buffer full) */
   float battery_v;
+  uint32_t iwdg_timeout_ms, iwdg_refreshes; /* hal_watchdog_start / _refresh */
+  uint8_t bus_watchdog;        /* the wheels' Bus Watchdog (98) as last written */
+  uint32_t bus_watchdog_writes;
+  uint32_t torque_reads;       /* hal_motors_torque_read calls */
 } fake_hal_t;
 
 extern fake_hal_t fake;

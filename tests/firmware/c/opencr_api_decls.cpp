@@ -12,6 +12,7 @@
 extern "C" {
 #include <usbd_cdc_interface.h>
 }
+#include <wdg.h>
 
 #ifndef min
 #error min is a macro in the real Arduino.h
@@ -92,6 +93,10 @@ void (*const ee_wr)(int, uint8_t) = &drv_eeprom_write_byte;
 uint16_t (*const ee_len)(void) = &drv_eeprom_get_length;
 uint8_t (EEPROMClass::*const ee_read)(int) = &EEPROMClass::read;
 void (EEPROMClass::*const ee_update)(int, uint8_t) = &EEPROMClass::update;
+void (EEPROMClass::*const ee_write)(int, uint8_t) = &EEPROMClass::write;
+/* the IWDG driver (hw/driver/wdg.h; BOOL is hw/def.h's uint8_t) */
+uint8_t (*const wdg_set)(uint32_t) = &wdg_setup;
+uint8_t (*const wdg_ref)(void) = &wdg_refresh;
 uint16_t (EEPROMClass::*const ee_length)() = &EEPROMClass::length;
 EEPROMClass *const ee = &EEPROM;
 }  // namespace
@@ -104,5 +109,6 @@ void balbot_decls_touch(void) {
   (void)imu_gyro; (void)imu_gyro_raw; (void)imu_acc_raw; (void)imu_acc; (void)imu_connected; (void)get_port;
   (void)get_packet; (void)open_port; (void)close_port; (void)set_baud; (void)rd1; (void)rd2;
   (void)wr1; (void)wr2; (void)rx; (void)srd; (void)swr; (void)ee_rd; (void)ee_wr; (void)ee_len;
-  (void)ee_read; (void)ee_update; (void)ee_length; (void)ee;
+  (void)ee_read; (void)ee_update; (void)ee_write; (void)ee_length; (void)ee; (void)wdg_set;
+  (void)wdg_ref;
 }

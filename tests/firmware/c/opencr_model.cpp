@@ -10,6 +10,7 @@
 extern "C" {
 #include <usbd_cdc_interface.h>
 }
+#include <wdg.h>
 
 model_state model;
 
@@ -172,6 +173,14 @@ void drv_eeprom_write_byte(int index, uint8_t data_in) {
   model.eeprom_byte_writes++;
 }
 uint16_t drv_eeprom_get_length(void) { return 4096; } /* NB_OF_VAR, after drv_eeprom_init */
+extern "C" uint8_t wdg_setup(uint32_t reload_time) {
+  model.iwdg_reload = reload_time;
+  return 1;
+}
+extern "C" uint8_t wdg_refresh(void) {
+  model.iwdg_refreshes++;
+  return model.iwdg_reload != 0;
+}
 float getPowerInVoltage(void) { return 12.0f; }
 void USBSerial::begin(uint32_t) {}
 int USBSerial::available(void) { return 0; }

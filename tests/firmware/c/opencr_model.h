@@ -36,6 +36,8 @@ struct model_state {
   int16_t acc[3];           /* cIMU::accData */
   uint8_t eeprom[4096];     /* drv_eeprom_* (the EEPROM library's flash emulation) */
   unsigned eeprom_byte_writes;
+  uint32_t iwdg_reload;     /* wdg_setup's reload (ms); 0: not started */
+  unsigned iwdg_refreshes;
 };
 extern model_state model;
 void model_reset(const uint8_t ids[4]);

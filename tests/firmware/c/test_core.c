@@ -295,6 +295,29 @@ static void the_loop_runs_at_the_control_rate(void) {
 
 /* ---- modes, params, battery ------------------------------------------------------- */
 
+/* Issue 22: a hung board stops the wheels by itself. The IWDG is started at boot with a
+ * timeout above the EEPROM's ~1 s page-transfer stall and within its 12-bit 1 ms reload
+ * (wdg.c), refreshed once per control step; the wheels' Bus Watchdog is written when they
+ * are armed, 100 ms at most (the 150 ms stop budget). */
+static void the_watchdogs_are_started_refreshed_and_set_on_arming(void) {
+  boot();
+  CHECK(fake.iwdg_timeout_ms > 1000u && fake.iwdg_timeout_ms <= 4095u, "IWDG %u ms",
+        (unsigned)fake.iwdg_timeout_ms);
+  const uint32_t r0 = fake.iwdg_refreshes, s0 = st->steps;
+  run_for(20 * PERIOD);
+  CHECK(fake.iwdg_refreshes - r0 == st->steps - s0 && st->steps - s0 >= 19u,
+        "%u refreshes in %u steps", (unsigned)(fake.iwdg_refreshes - r0),
+        (unsigned)(st->steps - s0));
+  CHECK(fake.bus_watchdog_writes == 0u, "Bus Watchdog written while idle");
+  arm(BALBOT_MODE_BALANCE);
+  CHECK(fake.bus_watchdog_writes == 1u && fake.bus_watchdog >= 1u &&
+            fake.bus_watchdog * 20u <= 100u,
+        "%u writes, %u x 20 ms", (unsigned)fake.bus_watchdog_writes,
+        (unsigned)fake.bus_watchdog);
+  run_for(20 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 1u, "re-written while armed");
+}
+
 static void idle_keeps_every_servo_limp(void) {
   boot();
   run_for(100000);
@@ -866,6 +889,7 @@ static const test_t TESTS[] = {
     T(overruns_are_counted_and_flagged),
     T(a_late_start_runs_one_step_not_a_burst),
     T(the_loop_runs_at_the_control_rate),
+    T(the_watchdogs_are_started_refreshed_and_set_on_arming),
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),

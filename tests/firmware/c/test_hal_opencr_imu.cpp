@@ -25,6 +25,8 @@ int32_t CDC_Itf_Write(uint8_t *, uint32_t) { return -1; } /* no host */
 uint8_t drv_eeprom_read_byte(int) { return 0xFF; }
 void drv_eeprom_write_byte(int, uint8_t) {}
 uint16_t drv_eeprom_get_length(void) { return 0; }
+uint8_t wdg_setup(uint32_t) { return 1; }
+uint8_t wdg_refresh(void) { return 1; }
 }
 float getPowerInVoltage(void) { return 12.0f; }
 void USBSerial::begin(uint32_t) {}

@@ -40,6 +40,13 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) { return wheels_on || !kne
 size_t hal_serial_read(uint8_t *buf, size_t max) { return buf && max ? 0u : 0u; }
 size_t hal_serial_write(const uint8_t *buf, size_t len) { return buf ? len : 0u; }
 float hal_battery_voltage(void) { return 12.0f; }
+void hal_watchdog_start(uint32_t timeout_ms) { (void)timeout_ms; }
+void hal_watchdog_refresh(void) {}
+bool hal_motors_bus_watchdog(uint8_t units) { return units > 0u; }
+bool hal_motors_torque_read(uint8_t *on) {
+  *on = 0x0Fu;
+  return true;
+}
 size_t hal_nv_size(void) { return 0u; } /* no storage: boot keeps the defaults */
 bool hal_nv_read(size_t o, uint8_t *b, size_t n) { return o && b && n && false; }
 bool hal_nv_write(size_t o, const uint8_t *b, size_t n) { return o && b && n && false; }
