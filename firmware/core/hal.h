@@ -42,8 +42,16 @@ typedef struct {
   uint8_t ok_mask;                          /* bit i set: motor i answered this read */
 } hal_motors_t;
 
+/* A silent servo ends a group read once this much (in millis() ticks, so up to 1 ms more)
+ * has passed since the request: the DynamixelSDK's own packet timeout for a sync read,
+ * (11 + length) x IDs byte times + 2 x LATENCY_TIMER (4 ms) + 2 ms, is ~11-12 ms at 1 Mbit/s
+ * (protocol2_packet_handler.cpp syncReadTx, port_handler_arduino.cpp), more than two control
+ * periods; a healthy read of four servos takes < 1 ms. */
+#define HAL_MOTORS_READ_TIMEOUT_MS 2u
+
 /* One group (sync) read of all four servos. Must return within a bounded time even when a
- * servo is silent (a missing servo clears its ok_mask bit; it must not stall every loop). */
+ * servo is silent (a missing servo clears its ok_mask bit, and the servos after it in the
+ * read are not waited for: the bits of those are clear too). */
 bool hal_motors_read(hal_motors_t *out);
 /* One group (sync) write: wheel goal velocities (units), knee goal positions (ticks). */
 bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]);

@@ -55,7 +55,10 @@ def test_a_silent_servo_costs_the_bus_timeout_in_each_group_read(emu_lib: Path) 
     before = [t for t in tel if t.t_us < BOOT_US + 500_000][-1]
     after = [t for t in tel if t.t_us > BOOT_US + 510_000 and t.faults & P.Fault.MOTOR_MISSING]
     assert before.loop_time_us - round(READ_US + WRITE_US) in (0, round(TORQUE_US))
-    # the firmware backs off: most periods skip the read; those that read wait the timeout
+    # the firmware backs off: most periods skip the read; those that read wait the packet
+    # timeout (issue 22: HAL_MOTORS_READ_TIMEOUT_MS = 2, in millis() ticks: it fires 2..3 ms
+    # after the request) and stop there, as the OpenCR's layer does
     slowest = max(t.loop_time_us for t in after)
-    assert slowest - round(READ_US - 19 * BYTE_US + 1000 + WRITE_US) in (0, round(TORQUE_US))
+    request = 18 * BYTE_US
+    assert request + 2000 + WRITE_US < slowest <= request + 3000 + WRITE_US + TORQUE_US + 1
     assert w.stats()["bus_timeouts"] >= 1

@@ -30,7 +30,8 @@ typedef struct {
   uint32_t poll_us;              /* simulated time between two balbot_poll() calls */
   uint32_t actuation_latency_us; /* sensor sample -> goal applied to the plant */
   uint32_t dxl_baud;
-  uint32_t bus_timeout_us;       /* how long the master waits for a silent servo */
+  uint32_t bus_timeout_us;       /* how long a Write with status waits for a silent servo
+                                  * (group reads: HAL_MOTORS_READ_TIMEOUT_MS, hal.h) */
   uint8_t dxl_id[EMU_NUM_SERVOS];/* by HAL role: wheel L, wheel R, knee L, knee R */
   uint8_t return_delay;          /* control table address 9, 2 us units */
   int32_t velocity_limit;        /* control table address 44 of the wheels */

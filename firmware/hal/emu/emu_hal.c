@@ -34,6 +34,17 @@ static uint64_t bus_us(uint32_t bytes) {
 /* Protocol 2.0 sizes: header 4 + ID 1 + length 2 + instruction 1 + CRC 2 = 10 bytes framing. */
 enum { DXL_FRAME = 10, DXL_STATUS_DATA = 8 /* present velocity + present position */ };
 
+/* A silent servo in a group read (hal_opencr.cpp): the packet timeout, set right after the
+ * request (packet_start_time_ = millis()), fires at the first millis() tick more than
+ * HAL_MOTORS_READ_TIMEOUT_MS after it (isPacketTimeout: elapsed > timeout); the board's
+ * layer then stops, as the servos after it answer in ID order behind the silent one. */
+static void silent_servo(uint64_t request_us) {
+  emu_world_t *w = &emu_w;
+  const uint64_t fire_us = (request_us / 1000u + HAL_MOTORS_READ_TIMEOUT_MS + 1u) * 1000u;
+  if (fire_us > w->now_us) emu_advance_to(fire_us);
+  w->stats.bus_timeouts++;
+}
+
 bool hal_motors_read(hal_motors_t *out) {
   emu_world_t *w = &emu_w;
   memset(out, 0, sizeof *out);
@@ -41,12 +52,12 @@ bool hal_motors_read(hal_motors_t *out) {
   emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
   w->stats.bus_reads++;
   emu_servos_heard();
+  const uint64_t request_us = w->now_us;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     const emu_servo_t *s = &w->servo[i];
     if (!emu_servo_hears(i)) {
-      emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
-      w->stats.bus_timeouts++;
-      continue;
+      silent_servo(request_us);
+      break;
     }
     /* the servo latches its registers on reception, answers after its Return Delay Time */
     const int32_t vel = emu_ct_get_s32(s, XM430_ADDR_PRESENT_VELOCITY);
@@ -158,14 +169,14 @@ bool hal_motors_torque_read(uint8_t *on) {
   emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
   w->stats.bus_reads++;
   emu_servos_heard();
+  const uint64_t request_us = w->now_us;
   bool ok = true;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     const emu_servo_t *s = &w->servo[i];
     if (!emu_servo_hears(i)) {
-      emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
-      w->stats.bus_timeouts++;
+      silent_servo(request_us);
       ok = false;
-      continue;
+      break;
     }
     if (s->ct[XM430_ADDR_TORQUE_ENABLE]) *on |= (uint8_t)(1u << i);
     emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] + bus_us(DXL_FRAME + 1 + 1));

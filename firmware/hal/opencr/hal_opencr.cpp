@@ -19,8 +19,10 @@
  * (11 + READ_LEN) * 4 bytes * 10 bit times + 2 * LATENCY_TIMER + 2 ms, counted in millis().
  * LATENCY_TIMER is 4 ms in the ROBOTIS copies checked (OpenCR libraries/DynamixelSDK and
  * DynamixelSDK c++/src port_handler_arduino.cpp): ~11 ms at 1 Mbit/s; a port handler with
- * 16 ms (seen in other copies of that file) makes it ~35 ms. Check the installed SDK; the
- * core's read back-off (balbot.c read_motors) keeps the loop rate either way.
+ * 16 ms (seen in other copies of that file) makes it ~35 ms. So right after syncReadTx the
+ * timeout is set again, to HAL_MOTORS_READ_TIMEOUT_MS (setPacketTimeout(double msec): the
+ * USB latency timer is no part of the OpenCR's UART): a silent servo costs 2-3 ms, within
+ * one control period. The core's read back-off (balbot.c read_motors) keeps the rate too.
  * Parameters: hal_nv_* on the core's EEPROM library (param_store.c writes only on a host
  * command in mode idle).
  * Host: USB CDC. Reads through `Serial`; writes through the core's public, non-blocking
@@ -193,6 +195,7 @@ bool hal_motors_read(hal_motors_t *out) {
   if (packet->syncReadTx(port, ADDR_PRESENT_VELOCITY, READ_LEN, ids, HAL_NUM_MOTORS) !=
       COMM_SUCCESS)
     return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS); /* see the top of this file */
   for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
     uint8_t data[READ_LEN];
     uint8_t err = 0;
@@ -224,6 +227,7 @@ bool hal_motors_torque_read(uint8_t *on) {
   memcpy(ids, IDS, sizeof ids);
   if (packet->syncReadTx(port, XM430_ADDR_TORQUE_ENABLE, 1, ids, HAL_NUM_MOTORS) != COMM_SUCCESS)
     return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS);
   for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
     uint8_t data = 0, err = 0;
     if (packet->readRx(port, IDS[i], 1, &data, &err) != COMM_SUCCESS) return false; /* as above */

@@ -70,6 +70,7 @@ PortHandler *(*const get_port)(const char *) = &PortHandler::getPortHandler;
 PacketHandler *(*const get_packet)(float) = &PacketHandler::getPacketHandler;
 bool (PortHandler::*const open_port)() = &PortHandler::openPort;
 void (PortHandler::*const close_port)() = &PortHandler::closePort;
+void (PortHandler::*const packet_timeout)(double) = &PortHandler::setPacketTimeout;
 bool (PortHandler::*const set_baud)(const int) = &PortHandler::setBaudRate;
 int (PacketHandler::*const rd1)(PortHandler *, uint8_t, uint16_t, uint8_t *, uint8_t *) =
     &PacketHandler::read1ByteTxRx;
@@ -110,5 +111,5 @@ void balbot_decls_touch(void) {
   (void)get_packet; (void)open_port; (void)close_port; (void)set_baud; (void)rd1; (void)rd2;
   (void)wr1; (void)wr2; (void)rx; (void)srd; (void)swr; (void)ee_rd; (void)ee_wr; (void)ee_len;
   (void)ee_read; (void)ee_update; (void)ee_write; (void)ee_length; (void)ee; (void)wdg_set;
-  (void)wdg_ref;
+  (void)wdg_ref; (void)packet_timeout;
 }

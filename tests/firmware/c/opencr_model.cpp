@@ -51,6 +51,8 @@ class ModelPort : public dynamixel::PortHandler {
     return true;
   }
   void closePort() { model.power_on = false; }
+  void setPacketTimeout(uint16_t) {}
+  void setPacketTimeout(double msec) { model.packet_timeout_ms = msec; }
   bool setBaudRate(const int) {
     model.now_us += 100000u; /* delay(100) */
     model.baud_set_ms = now_ms();

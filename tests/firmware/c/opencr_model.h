@@ -38,6 +38,7 @@ struct model_state {
   unsigned eeprom_byte_writes;
   uint32_t iwdg_reload;     /* wdg_setup's reload (ms); 0: not started */
   unsigned iwdg_refreshes;
+  double packet_timeout_ms; /* the port handler's setPacketTimeout(double) */
 };
 extern model_state model;
 void model_reset(const uint8_t ids[4]);

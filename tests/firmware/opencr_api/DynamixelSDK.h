@@ -28,6 +28,8 @@ class PortHandler {
   virtual bool openPort() = 0;
   virtual void closePort() = 0;
   virtual bool setBaudRate(const int baudrate) = 0;
+  virtual void setPacketTimeout(uint16_t packet_length) = 0;
+  virtual void setPacketTimeout(double msec) = 0;
 };
 
 class PacketHandler {
