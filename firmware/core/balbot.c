@@ -28,7 +28,8 @@
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
 #define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
-#define TORQUE_VERIFY_STEPS 8u   /* armed: Torque Enable read back every 8 periods (40 ms) */
+#define TORQUE_VERIFY_STEPS 4u   /* armed: one pair's Torque Enable read back every 4 periods:
+                                  * each pair every 8 (40 ms at 200 Hz) */
 #define BATTERY_TAU_S 1.0f       /* low-pass of the battery reading */
 #define BATTERY_HYST_V 0.2f      /* the low-battery flag clears this much above the limit */
 #define ALL_MOTORS ((uint8_t)((1u << HAL_NUM_MOTORS) - 1u))
@@ -37,6 +38,7 @@
  * independent watchdog, refreshed after each control step. Its timeout must exceed the
  * longest healthy stall: an EEPROM page transfer + sector erase (~1 s, hal.h). */
 #define BUS_WATCHDOG_UNITS 5u    /* x 20 ms */
+#define BUS_QUIET_US 80000u      /* a bus this quiet may have tripped a wheel's watchdog */
 #define IWDG_TIMEOUT_MS 2000u
 
 typedef struct {
@@ -71,6 +73,9 @@ static struct {
   float battery_filt;
   bool torque_known, wheels_cmd_on, knees_cmd_on;
   unsigned torque_check;       /* armed steps since the last Torque Enable read-back */
+  bool bus_dog_stale;          /* the wheels' Bus Watchdog may not hold BUS_WATCHDOG_UNITS */
+  uint64_t goals_sent_us;      /* the last goal write (the bus's heartbeat) */
+  bool torque_check_knees;     /* the pair the next read-back is of */
   uint64_t torque_sent_us;     /* when the last torque write went out */
 } g;
 
@@ -94,6 +99,10 @@ void balbot_init(void) {
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   balbot_link_init();
+  /* at boot, outside any control step (four writes with status take ~1 ms: more than a
+   * fast loop's slack); re-written on arming only when it may have tripped */
+  g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
+  g.goals_sent_us = hal_time_us();
   hal_watchdog_start(IWDG_TIMEOUT_MS);
 }
 
@@ -309,15 +318,25 @@ static void apply_torque(uint64_t now, bool wheels, bool knees) {
    * lost. Remembered only once the write went out: a failed write is retried next period. */
   const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
   if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
-  /* arming the wheels: (re)start their Bus Watchdog first (one tripped while the board
-   * stalled in idle refuses goals until written again) */
-  if (wheels && !(g.torque_known && g.wheels_cmd_on)) (void)hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
+  /* arming the wheels: rewrite their Bus Watchdog first when it may have tripped (the bus
+   * was quiet, e.g. an EEPROM stall in idle; a servo fault: it may have been off the bus)
+   * or the last write failed: a tripped one refuses goals until written again */
+  if (wheels && !(g.torque_known && g.wheels_cmd_on) &&
+      (g.bus_dog_stale || now - g.goals_sent_us > BUS_QUIET_US))
+    g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
   if (hal_motors_torque(wheels, knees)) {
     g.torque_known = true;
     g.wheels_cmd_on = wheels;
     g.knees_cmd_on = knees;
     g.torque_sent_us = now;
   }
+}
+
+/* A goal write went out now: the bus's heartbeat for the wheels' Bus Watchdog. A gap longer
+ * than BUS_QUIET_US before it (an EEPROM stall, say) may have tripped it. */
+static void goals_sent(uint64_t now) {
+  if (now - g.goals_sent_us > BUS_QUIET_US) g.bus_dog_stale = true;
+  g.goals_sent_us = now;
 }
 
 /* ---- references -------------------------------------------------------------------- */
@@ -368,6 +387,7 @@ static void wheels_off(uint64_t now, bool knees_hold) {
   apply_torque(now, false, knees_hold);
   const int32_t stop[2] = {0, 0};
   (void)hal_motors_write(stop, g.st.knee_goal);
+  goals_sent(now);
   g.st.wheels_on = false;
   g.st.wheel_goal[0] = g.st.wheel_goal[1] = 0;
   g.was_driving = false;
@@ -402,7 +422,10 @@ static void control_step(uint64_t now) {
     return;
   }
   const bool motors_ok = motors == MOTORS_OK;
-  if (!motors_ok) balbot_safety_motors_failed(&g.safe); /* safe stop until re-armed */
+  if (!motors_ok) {
+    balbot_safety_motors_failed(&g.safe); /* safe stop until re-armed */
+    g.bus_dog_stale = true;
+  }
   update_battery();
   if (!imu_ok || !motors_ok) {
     /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
@@ -505,12 +528,16 @@ static void control_step(uint64_t now) {
   }
   apply_torque(now, true, true);
   (void)hal_motors_write(wheel, knee);
+  goals_sent(now);
   /* Torque-on went out as a sync write (no status packet): read it back every few periods
    * and send it again when a servo did not take it (a lost packet, a servo that rebooted). */
   if (++g.torque_check >= TORQUE_VERIFY_STEPS) {
-    g.torque_check = 0;
+    const uint8_t pair = g.torque_check_knees ? 0x0Cu : 0x03u;
     uint8_t on = 0;
-    if (hal_motors_torque_read(&on) && (on & ALL_MOTORS) != ALL_MOTORS) g.torque_known = false;
+    if (hal_motors_torque_read(g.torque_check_knees, &on) && (on & pair) != pair)
+      g.torque_known = false;
+    g.torque_check = 0;
+    g.torque_check_knees = !g.torque_check_knees;
   }
   memcpy(st->wheel_goal, wheel, sizeof wheel);
   memcpy(st->knee_goal, knee, sizeof knee);

@@ -58,9 +58,11 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
 /* Torque Enable of the wheel pair and of the knee pair. A sync write has no status packet:
  * true means the bytes left, not that every servo heard them (read them back). */
 bool hal_motors_torque(bool wheels_on, bool knees_on);
-/* One group (sync) read of Torque Enable (64): bit i of *on set when motor i's torque is on.
+/* One group (sync) read of Torque Enable (64) of a pair, the wheels or (knees) the knees:
+ * bit i of *on (HAL_WHEEL_L..HAL_KNEE_R) set when motor i's torque is on. A pair, not all
+ * four, so that it fits the slack of a fast loop (2 status packets: ~0.4 ms at 1 Mbit/s).
  * false when a servo did not answer (*on then has the bits of those that did). */
-bool hal_motors_torque_read(uint8_t *on);
+bool hal_motors_torque_read(bool knees, uint8_t *on);
 
 /* Host serial link (USB CDC on the OpenCR). Neither call ever blocks.
  * hal_serial_write is all or nothing, like the OpenCR core's CDC_Itf_Write: it returns len

@@ -8,6 +8,7 @@ the generated core must compile -Werror and put the value on the wire."""
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -85,7 +86,8 @@ def _module(path: Path, name: str) -> Any:
 def test_only_telemetry_and_the_spec_name_the_new_value(run: tuple[str, Path]) -> None:
     """The hand-written sources say nothing about it: it reached the C by generation."""
     for name in firmware._CORE_FILES:
-        assert NEW not in (firmware.CORE_DIR / name).read_text()
+        # as a whole name (safety.h mentions the parameter rearm_tilt_deg)
+        assert not re.search(rf"\b{NEW}\b", (firmware.CORE_DIR / name).read_text())
     assert NEW not in controllers.TELEMETRY          # the monkeypatch was undone
 
 

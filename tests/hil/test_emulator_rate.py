@@ -28,8 +28,10 @@ def test_the_loop_runs_at_500_hz_with_no_overrun(lib500: Path) -> None:
     assert last.overruns == 0 and last.faults == 0 and last.mode == 1  # balancing
     # bus time per cycle at 1 Mbit/s, 10 bit times per byte: sync read of 8 B from 4 servos
     # 14 + 4 = 18 B instruction + 4 x (11 + 8) = 76 B status; two sync writes of 4 B to 2
-    # servos, 14 + 2 x 5 = 24 B each: (18 + 76 + 48) x 10 us = 1420 us < 2000 us period
-    assert last.loop_time_us == 1420
+    # servos, 14 + 2 x 5 = 24 B each: (18 + 76 + 48) x 10 us = 1420 us < 2000 us period;
+    # every 4th step also reads one pair's Torque Enable back (issue 22): 14 + 2 = 16 B
+    # instruction + 2 x (11 + 1) = 24 B status, 400 us more: 1820 us, still < 2000 us
+    assert last.loop_time_us in (1420, 1820)
     # telemetry keeps telemetry_rate_hz (50 Hz) at the faster loop: ~50 frames per second
     assert len(run.telemetry) == pytest.approx(50 * 10.0, abs=6)
 

@@ -1,7 +1,8 @@
 """A lost torque-on (issue 22): torque-on is a sync write with no status packet, so the
-firmware reads Torque Enable (address 64) back every 8 control periods and sends it again.
-Outcome: `--fault torque-lost:id=1` (the left wheel never hears the arming packet) leaves
-that wheel limp for at most 8 + 2 periods (50 ms), and the robot keeps balancing.
+firmware reads Torque Enable (address 64) back, one pair every 4 control periods (each pair
+every 8), and sends it again. Outcome: `--fault torque-lost:id=1` (the left wheel never
+hears the arming packet) leaves that wheel limp for at most 8 + 2 periods (50 ms), and the
+robot keeps balancing.
 Robot time only (truth records every 1 ms)."""
 
 from __future__ import annotations

@@ -3,6 +3,7 @@ transfer times, actuation latency, a silent servo's timeout."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -34,7 +35,12 @@ def _balancing(lib: Path) -> World:
 
 def test_goals_reach_the_plant_actuation_latency_after_the_sample(emu_lib: Path) -> None:
     w = _balancing(emu_lib)
-    t_step = BOOT_US + 200 * T_US  # a control step starts here (steps are on the grid)
+    # a control step starts here: steps are on the grid from the first poll, which follows
+    # balbot_init's Bus Watchdog write (issue 22: 0 then 5 to each wheel, Write of 1 byte
+    # with a status packet, (13 + 11) B each: 4 x 24 x BYTE_US = 960 us), rounded up to
+    # the 50 us poll quantum
+    boot_write = math.ceil(4 * 24 * BYTE_US / 50) * 50
+    t_step = BOOT_US + boot_write + 200 * T_US
     w.run_until(t_step + 2_000)
     st = w.stats()
     # the step read the servos (sample at t_step), then wrote over the bus

@@ -136,6 +136,7 @@ typedef struct {
   uint64_t board_resets;        /* the IWDG reset the board (after EMU_F_HANG) */
   uint64_t bus_watchdog_trips;  /* servos stopped by their Bus Watchdog (address 98) */
   uint64_t hang_us;             /* when the last EMU_F_HANG took the CPU */
+  uint64_t torque_reads;        /* Torque Enable read-backs (hal_motors_torque_read) */
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 /* The gyro bias random walk's standard Wiener process per axis (x, y, z; sqrt(s)) now: the

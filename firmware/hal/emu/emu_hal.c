@@ -162,16 +162,17 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
   return true;
 }
 
-/* Sync Read of Torque Enable (1 byte) of the four; a silent servo costs the bus timeout. */
-bool hal_motors_torque_read(uint8_t *on) {
+/* Sync Read of Torque Enable (1 byte) of a pair; a silent servo ends it after the timeout.
+ * (Both pairs hear the request: it is a broadcast.) */
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
   emu_world_t *w = &emu_w;
   *on = 0;
-  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
-  w->stats.bus_reads++;
+  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + 2));
+  w->stats.torque_reads++;
   emu_servos_heard();
   const uint64_t request_us = w->now_us;
   bool ok = true;
-  for (int i = 0; i < HAL_NUM_MOTORS; i++) {
+  for (int i = knees ? 2 : 0; i < (knees ? 4 : 2); i++) {
     const emu_servo_t *s = &w->servo[i];
     if (!emu_servo_hears(i)) {
       silent_servo(request_us);

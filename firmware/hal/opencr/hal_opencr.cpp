@@ -219,16 +219,16 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   return w && k;
 }
 
-/* A Sync Read of Torque Enable (1 byte): the check that a torque sync write arrived. */
-bool hal_motors_torque_read(uint8_t *on) {
+/* A Sync Read of Torque Enable (1 byte) of a pair: the check that a torque sync write
+ * arrived. */
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
   *on = 0;
   if (!bus_ok) return false;
-  uint8_t ids[HAL_NUM_MOTORS];
-  memcpy(ids, IDS, sizeof ids);
-  if (packet->syncReadTx(port, XM430_ADDR_TORQUE_ENABLE, 1, ids, HAL_NUM_MOTORS) != COMM_SUCCESS)
-    return false;
+  const int first = knees ? HAL_KNEE_L : HAL_WHEEL_L;
+  uint8_t ids[2] = {IDS[first], IDS[first + 1]};
+  if (packet->syncReadTx(port, XM430_ADDR_TORQUE_ENABLE, 1, ids, 2) != COMM_SUCCESS) return false;
   port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS);
-  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+  for (int i = first; i < first + 2; ++i) {
     uint8_t data = 0, err = 0;
     if (packet->readRx(port, IDS[i], 1, &data, &err) != COMM_SUCCESS) return false; /* as above */
     if (data != 0) *on = (uint8_t)(*on | (1u << i));

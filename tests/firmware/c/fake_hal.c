@@ -96,9 +96,9 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
   return true;
 }
 
-bool hal_motors_torque_read(uint8_t *on) {
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
   fake.torque_reads++;
-  *on = (uint8_t)((fake.wheels_on ? 0x03u : 0u) | (fake.knees_on ? 0x0Cu : 0u));
+  *on = knees ? (fake.knees_on ? 0x0Cu : 0u) : (fake.wheels_on ? 0x03u : 0u);
   return true;
 }
 

@@ -297,8 +297,8 @@ static void the_loop_runs_at_the_control_rate(void) {
 
 /* Issue 22: a hung board stops the wheels by itself. The IWDG is started at boot with a
  * timeout above the EEPROM's ~1 s page-transfer stall and within its 12-bit 1 ms reload
- * (wdg.c), refreshed once per control step; the wheels' Bus Watchdog is written when they
- * are armed, 100 ms at most (the 150 ms stop budget). */
+ * (wdg.c), refreshed once per control step; the wheels' Bus Watchdog is written at boot,
+ * 100 ms at most (the 150 ms stop budget), and again on arming after a servo fault. */
 static void the_watchdogs_are_started_refreshed_and_set_on_arming(void) {
   boot();
   CHECK(fake.iwdg_timeout_ms > 1000u && fake.iwdg_timeout_ms <= 4095u, "IWDG %u ms",
@@ -308,14 +308,32 @@ static void the_watchdogs_are_started_refreshed_and_set_on_arming(void) {
   CHECK(fake.iwdg_refreshes - r0 == st->steps - s0 && st->steps - s0 >= 19u,
         "%u refreshes in %u steps", (unsigned)(fake.iwdg_refreshes - r0),
         (unsigned)(st->steps - s0));
-  CHECK(fake.bus_watchdog_writes == 0u, "Bus Watchdog written while idle");
-  arm(BALBOT_MODE_BALANCE);
   CHECK(fake.bus_watchdog_writes == 1u && fake.bus_watchdog >= 1u &&
             fake.bus_watchdog * 20u <= 100u,
-        "%u writes, %u x 20 ms", (unsigned)fake.bus_watchdog_writes,
+        "%u writes at boot, %u x 20 ms", (unsigned)fake.bus_watchdog_writes,
         (unsigned)fake.bus_watchdog);
+  arm(BALBOT_MODE_BALANCE);
   run_for(20 * PERIOD);
-  CHECK(fake.bus_watchdog_writes == 1u, "re-written while armed");
+  CHECK(fake.bus_watchdog_writes == 1u, "re-written with the bus busy all along");
+  /* a servo fault (it may have been off the bus): re-written on the next arming */
+  fake.motors.ok_mask = 0x0Eu;
+  run_for(4 * PERIOD);
+  fake.motors.ok_mask = 0x0Fu;
+  run_for(300000); /* the read back-off ends; sensing again */
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused (faults 0x%x)",
+        (unsigned)st->faults);
+  run_for(2 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 2u, "%u writes after a servo fault",
+        (unsigned)fake.bus_watchdog_writes);
+  /* a stall in idle (an EEPROM page transfer: ~1 s without a poll), then arming */
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(4 * PERIOD);
+  fake.now_us += 1000000u;
+  run_for(300000);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused after the stall");
+  run_for(2 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 3u, "%u writes after a 1 s stall",
+        (unsigned)fake.bus_watchdog_writes);
 }
 
 static void idle_keeps_every_servo_limp(void) {

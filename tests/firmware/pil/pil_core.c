@@ -43,8 +43,8 @@ float hal_battery_voltage(void) { return 12.0f; }
 void hal_watchdog_start(uint32_t timeout_ms) { (void)timeout_ms; }
 void hal_watchdog_refresh(void) {}
 bool hal_motors_bus_watchdog(uint8_t units) { return units > 0u; }
-bool hal_motors_torque_read(uint8_t *on) {
-  *on = 0x0Fu;
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
+  *on = knees ? 0x0Cu : 0x03u;
   return true;
 }
 size_t hal_nv_size(void) { return 0u; } /* no storage: boot keeps the defaults */
