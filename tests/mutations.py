@@ -60,8 +60,8 @@ MUTATIONS: list[Mutation] = [
              (f"{HIL}::test_a_silent_host_stops_every_driving_mode_after_host_timeout_ms",),
              "the same, mode track"),
     Mutation("push-sign", "hil/plant/__init__.py",
-             "model.qdd(q, qd, tau, d[2], L, f_contact)",
-             "model.qdd(q, qd, tau, -d[2], L, f_contact)",
+             "model.qdd(q, qd, tau, d[2] + slope_push, L, f_contact)",
+             "model.qdd(q, qd, tau, -d[2] + slope_push, L, f_contact)",
              (f"{HIL}::test_a_push_along_the_heading_moves_and_tilts_the_robot_that_way",),
              "a push along +x (heading) must tip the body forward and move it +x"),
     Mutation("j-common-without-torque-split", "codegen/model.py",
@@ -481,6 +481,57 @@ MUTATIONS: list[Mutation] = [
              "{%- for name in sent[:-1] %}",
              ("tests/firmware/test_telemetry_generated.py",),
              "a value added to TELEMETRY and the spec must reach the wire with no hand edit"),
+    Mutation("common-imports-host", "common/pacing.py",
+             "from balbot.codegen.robot import load as load_robot\n",
+             "from balbot.codegen.robot import load as load_robot\n"
+             "from balbot.host import errors as _errors  # noqa: F401\n",
+             ("tests/test_layers.py::test_the_checkout_keeps_its_layers",),
+             "issue 23: the shared layer reaching up into host is what made host and hil "
+             "import each other"),
+    Mutation("lockstep-imports-batch", "hil/lockstep.py",
+             "from balbot.hil.run_rows import run_row\n",
+             "from balbot.hil.run_rows import run_row\n"
+             "from balbot.hil import batch as _batch  # noqa: F401\n",
+             ("tests/test_layers.py::test_the_checkout_keeps_its_layers",),
+             "issue 23: batch.py and the calibration imported each other; a cycle inside hil "
+             "must be found too"),
+    Mutation("reused-copy-not-reset", "hil/batch.py",
+             "            C.memmove(addr, data, len(data))",
+             "            pass",
+             ("tests/sweep/test_batch.py::test_a_reset_copy_has_the_writable_bytes_of_a_fresh_load",),
+             "issue 19: a run reuses a loaded library copy; without writing its load-time data "
+             "back, statics that balbot_init / emu_init do not clear would leak between runs"),
+    Mutation("fbfn-adaptation-sign", "codegen/fbfn.py",
+             "wi + T * (gam * si * xi - leak * wi)",
+             "wi + T * (-gam * si * xi - leak * wi)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: the Lyapunov law is W' = +gamma S xi; the other sign pushes the weights "
+             "onto their bound and the surface away from 0"),
+    Mutation("fbfn-projection-removed", "codegen/fbfn.py",
+             "upd = ca.fmin(ca.fmax(wi + T * (gam * si * xi - leak * wi), -lim), lim)",
+             "upd = wi + T * (gam * si * xi - leak * wi)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: without the projection the weights are bounded only by the leak"),
+    Mutation("fbfn-not-frozen-when-saturated", "codegen/fbfn.py",
+             "ca.fmax(ca.fabs(wheel[0]), ca.fabs(wheel[1])) < 0.98 * vel_limit)",
+             "ca.fmax(ca.fabs(wheel[0]), ca.fabs(wheel[1])) < 2 * vel_limit)",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: a saturated wheel does not apply the law's C; S would learn the limit"),
+    Mutation("fbfn-estimate-sign", "codegen/fbfn.py",
+             "((1.0 - keep) * ks1 * sat_b - d_b) / den",
+             "((1.0 - keep) * ks1 * sat_b + d_b) / den",
+             ("tests/controllers/test_fbfn.py",),
+             "issue 18: the estimate must cancel the uncertainty, not add to it"),
+    Mutation("experiment-no-zero-on-exit", "host/experiment.py",
+             "            robot.send_setpoint(0.0, 0.0, 0.0)\n        except Exception:",
+             "            pass\n        except Exception:",
+             ("tests/host/test_experiment.py::"
+              "test_ctrl_c_stops_the_robot_and_keeps_what_was_done",),
+             "issue 20: Ctrl-C while the experiment drives at 0.15 m/s must zero the setpoint"),
+    Mutation("experiment-ignores-tilt", "host/experiment.py",
+             "abs(tel[\"pitch\"]) > tilt or", "abs(tel[\"pitch\"]) > 10 * tilt or",
+             ("tests/host/test_experiment.py::test_a_fault_tilt_or_mode_change_stops_it",),
+             "issue 20: the experiment stops on a tilt beyond --max-tilt-deg (25 > 20 deg)"),
 ]
 
 
@@ -496,8 +547,14 @@ def _copy(dest: Path) -> None:
         shutil.copy2(ROOT / f, dest / f)
     # The copy's own sources as `balbot.*` (the editable install points at ROOT): links in
     # the copy's balbot/ folder, which is first on sys.path when pytest runs there.
-    for pkg in ("codegen", "host", "hil", "firmware"):
-        (dest / "balbot" / pkg).symlink_to(dest / pkg, target_is_directory=True)
+    # Which folders: pyproject's package-dir mapping (a hand-kept list missed common/, cli/).
+    import tomllib
+
+    dirs = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    for name, folder in dirs.items():
+        if name.count(".") == 1:                    # balbot.X -> X/
+            (dest / "balbot" / name.split(".")[1]).symlink_to(dest / folder,
+                                                               target_is_directory=True)
 
 
 def _apply(dest: Path, m: Mutation) -> None:

@@ -6,7 +6,7 @@ read that happens to match must not leave a cell unwritten) and survives a reboo
 commits in a row succeed through the erase stall, each acknowledged to the host.
 
 Oracles: drv_eeprom.c (page of (0x8000 - 4) / 4 = 8191 entries, one per byte written),
-the parameter table's size from param_store.h (28 + 4 x 38 + 2 = 182 bytes) and the
+the parameter table's size from param_store.h (28 + 4 x count + 2 bytes) and the
 emulator's stale byte, a stated function of the seed (emu_world.c: seed 1 -> 0x9E, not an
 erased or zeroed value; seed 233 -> 0x00, a byte the table holds)."""
 
@@ -59,9 +59,10 @@ def test_a_first_commit_writes_every_cell_and_survives_a_reboot(emu_lib: Path,
 
 def test_sixty_commits_in_a_row_succeed_through_the_erase_stall(emu_lib: Path,
                                                                tmp_path: Path) -> None:
-    # a long-used board: 8191 - 8000 = 191 entries left, one first commit (182 bytes) fits
+    # a long-used board: TABLE + 9 entries left, one first commit (TABLE bytes) fits
+    used = 8191 - (TABLE + 9)
     with Session(emu_lib, seed=1, extra=["--eeprom", str(tmp_path / "e.bin")],
-                 faults=["eeprom-page:used=8000"]) as s:
+                 faults=[f"eeprom-page:used={used}"]) as s:
         robot = s.connect()
         stalls = []
         for i in range(60):
@@ -73,9 +74,9 @@ def test_sixty_commits_in_a_row_succeed_through_the_erase_stall(emu_lib: Path,
             after = s.truth.stats()
             if after["nv_page_transfers"] > before["nv_page_transfers"]:
                 stalls.append((i, s.t_us - t0))
-        # The first commit (fresh store: every cell) takes 182 of the 191 entries left; each
+        # The first commit (fresh store: every cell) takes TABLE of the entries left; each
         # later one writes 3..6 bytes (1..4 changed value bytes and the CRC, always), so
-        # the 9 left run out at commit 2..4; the transfer leaves 8191 - 182: no second one.
+        # the 9 left run out at commit 2..4; the transfer leaves 8191 - TABLE: no second one.
         assert len(stalls) == 1 and 2 <= stalls[0][0] <= 4, stalls
         assert stalls[0][1] >= 1_000_000          # the ack came after the ~1 s stall
         assert s.call(robot.param_get, "k_alpha").value == 4.0 + 0.125 * (59 % 8)

@@ -82,10 +82,10 @@ def test_a_bad_table_line_is_refused(tmp_path: Path, line: str, message: str) ->
 
 def test_one_line_adds_a_kind(tmp_path: Path) -> None:
     spec = tmp_path / "faults.toml"
-    spec.write_text(emu_faults.SPEC_PATH.read_text() + 'payload = { code = 13, keys = '
-                    '{ at = 0.0, kg = 1.0 }, a = "kg", example = "payload:kg=1" }\n')
+    spec.write_text(emu_faults.SPEC_PATH.read_text() + 'ballast = { code = 99, keys = '
+                    '{ at = 0.0, kg = 1.0 }, a = "kg", example = "ballast:kg=1" }\n')
     kinds = emu_faults.load(spec)
-    assert kinds["payload"].code == 13 and kinds["payload"].c_name == "EMU_F_PAYLOAD"
-    assert "EMU_F_PAYLOAD = 13," in emu_faults.render_c(spec)
-    with pytest.raises(FaultError, match="unknown fault 'payload'"):   # not in today's table
-        parse_fault("payload", ROBOT)
+    assert kinds["ballast"].code == 99 and kinds["ballast"].c_name == "EMU_F_BALLAST"
+    assert "EMU_F_BALLAST = 99," in emu_faults.render_c(spec)
+    with pytest.raises(FaultError, match="unknown fault 'ballast'"):   # not in today's table
+        parse_fault("ballast", ROBOT)
