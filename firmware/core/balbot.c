@@ -100,9 +100,10 @@ void balbot_init(void) {
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   balbot_link_init();
-  /* the step grid starts here, before the Bus Watchdog write below delays the first poll */
+  /* the step grid starts here: the first step one period on, after the Bus Watchdog
+   * write below (~1 ms), whose delay must neither shift the grid nor overrun a step */
   g.started = true;
-  g.next_us = hal_time_us();
+  g.next_us = hal_time_us() + BALBOT_CONTROL_PERIOD_US;
   /* at boot, outside any control step (four writes with status take ~1 ms: more than a
    * fast loop's slack); re-written on arming only when it may have tripped */
   g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
