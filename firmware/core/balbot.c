@@ -291,20 +291,26 @@ static motors_read_t read_motors(void) {
   }
   hal_motors_t m;
   memset(&m, 0, sizeof m);
-  const bool answered = hal_motors_read(&m) && (m.ok_mask & ALL_MOTORS) == ALL_MOTORS;
+  const uint8_t answered = hal_motors_read(&m) ? ALL_MOTORS : (uint8_t)(m.ok_mask & ALL_MOTORS);
   bool hw_err = false;
   for (int i = 0; i < HAL_NUM_MOTORS; ++i)
-    if ((m.ok_mask >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
+    if ((answered >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
   const balbot_motors_verdict_t v = balbot_safety_motors(&g.safe, answered, hw_err, &g.st.faults);
   if (v == BALBOT_MOTORS_MISSED) return MOTORS_MISSED;
-  if (!answered) {
+  if (v == BALBOT_MOTORS_FAILED && answered != ALL_MOTORS) {
     g.motor_skip = g.motor_backoff;
     g.motor_backoff = g.motor_backoff >= MOTOR_BACKOFF_MAX / 2u ? MOTOR_BACKOFF_MAX
                                                                  : g.motor_backoff * 2u;
     return MOTORS_FAILED;
   }
   g.motor_backoff = MOTOR_BACKOFF_MIN;
-  g.motors = m;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) { /* a knee's tolerated miss: its last values */
+    if (!((answered >> i) & 1u)) continue;
+    g.motors.present_velocity[i] = m.present_velocity[i];
+    g.motors.present_position[i] = m.present_position[i];
+    g.motors.hw_error[i] = m.hw_error[i];
+  }
+  g.motors.ok_mask = answered;
   return v == BALBOT_MOTORS_OK ? MOTORS_OK : MOTORS_FAILED;
 }
 
@@ -324,13 +330,20 @@ static void apply_torque(uint64_t now, bool wheels, bool knees) {
    * lost. Remembered only once the write went out: a failed write is retried next period. */
   const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
   if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
+  const bool wheels_up = wheels && !(g.torque_known && g.wheels_cmd_on);
+  const bool knees_up = knees && !(g.torque_known && g.knees_cmd_on);
   /* arming the wheels: rewrite their Bus Watchdog first when it may have tripped (the bus
    * was quiet, e.g. an EEPROM stall in idle; a servo fault: it may have been off the bus)
    * or the last write failed: a tripped one refuses goals until written again */
-  if (wheels && !(g.torque_known && g.wheels_cmd_on) &&
-      (g.bus_dog_stale || now - g.goals_sent_us > BUS_QUIET_US))
+  if (wheels_up && (g.bus_dog_stale || now - g.goals_sent_us > BUS_QUIET_US))
     g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
   if (hal_motors_torque(wheels, knees)) {
+    /* torque switched on: read it back from the next period on (the wheels first), not
+     * a whole verify cycle later, so a lost torque-on leaves a wheel limp ~2 periods */
+    if (wheels_up || knees_up) { /* (not in this step: torque + read-back overrun 500 Hz) */
+      g.torque_check = TORQUE_VERIFY_STEPS - 2u;
+      g.torque_check_knees = !wheels_up;
+    }
     g.torque_known = true;
     g.wheels_cmd_on = wheels;
     g.knees_cmd_on = knees;
@@ -537,13 +550,18 @@ static void control_step(uint64_t now) {
   goals_sent(now);
   /* Torque-on went out as a sync write (no status packet): read it back every few periods
    * and send it again when a servo did not take it (a lost packet, a servo that rebooted). */
-  if (++g.torque_check >= TORQUE_VERIFY_STEPS) {
+  /* not in a step whose group read already waited for a packet timeout (a knee's lost
+   * status): a second timeout would run it past its period; next period instead */
+  if (++g.torque_check >= TORQUE_VERIFY_STEPS && g.motors.ok_mask == ALL_MOTORS) {
     const uint8_t pair = g.torque_check_knees ? 0x0Cu : 0x03u;
     uint8_t on = 0;
-    if (hal_motors_torque_read(g.torque_check_knees, &on) && (on & pair) != pair)
-      g.torque_known = false;
-    g.torque_check = 0;
-    g.torque_check_knees = !g.torque_check_knees;
+    if (hal_motors_torque_read(g.torque_check_knees, &on)) {
+      if ((on & pair) != pair) g.torque_known = false;
+      g.torque_check = 0;
+      g.torque_check_knees = !g.torque_check_knees;
+    } else {
+      g.torque_check = TORQUE_VERIFY_STEPS - 1u; /* no answer (a lost packet): again next period */
+    }
   }
   memcpy(st->wheel_goal, wheel, sizeof wheel);
   memcpy(st->knee_goal, knee, sizeof knee);

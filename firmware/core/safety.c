@@ -64,18 +64,24 @@ void balbot_safety_imu(balbot_safety_t *s, bool imu_ok, uint8_t mode, uint32_t *
   set_bit(faults, BALBOT_FAULT_IMU, !imu_ok || s->imu_latched);
 }
 
-balbot_motors_verdict_t balbot_safety_motors(balbot_safety_t *s, bool answered, bool hw_error,
-                                             uint32_t *faults) {
-  if (!answered && !hw_error && s->motor_misses < BALBOT_SAFETY_MOTOR_MISSES_TOLERATED &&
-      !(*faults & BALBOT_FAULT_MOTOR_MISSING)) {
-    s->motor_misses++;
-    return BALBOT_MOTORS_MISSED;
+balbot_motors_verdict_t balbot_safety_motors(balbot_safety_t *s, uint8_t answered,
+                                             bool hw_error, uint32_t *faults) {
+  const bool was_missing = (*faults & BALBOT_FAULT_MOTOR_MISSING) != 0u;
+  bool missing = false, wheel_missed = false;
+  for (int i = 0; i < 4; i++) {
+    if ((answered >> i) & 1u) {
+      s->motor_misses[i] = 0;
+      continue;
+    }
+    if (s->motor_misses[i] < 0xFFu) s->motor_misses[i]++;
+    if (was_missing || s->motor_misses[i] > BALBOT_SAFETY_MOTOR_MISSES_TOLERATED) missing = true;
+    if (i < 2) wheel_missed = true; /* HAL_WHEEL_L, HAL_WHEEL_R */
   }
-  set_bit(faults, BALBOT_FAULT_MOTOR_MISSING, !answered);
+  if (hw_error && answered != 0x0Fu) missing = true; /* a fault anyway: no miss tolerated */
+  if (!missing && !hw_error && wheel_missed) return BALBOT_MOTORS_MISSED;
+  set_bit(faults, BALBOT_FAULT_MOTOR_MISSING, missing);
   set_bit(faults, BALBOT_FAULT_MOTOR_ERROR, hw_error);
-  if (!answered) return BALBOT_MOTORS_FAILED;
-  s->motor_misses = 0;
-  return hw_error ? BALBOT_MOTORS_FAILED : BALBOT_MOTORS_OK;
+  return missing || hw_error ? BALBOT_MOTORS_FAILED : BALBOT_MOTORS_OK;
 }
 
 void balbot_safety_motors_failed(balbot_safety_t *s) { s->motor_latched = true; }

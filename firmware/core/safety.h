@@ -12,9 +12,10 @@
  * Policy: a tilt, an IMU failure while driving, or a servo fault latches; a latch keeps
  * the wheels off (zero goal, torque off) until a mode command re-arms, and re-arming
  * needs everything healthy, both pitch estimates and the accelerometer within
- * rearm_tilt_deg, and the attitude estimate settled. One failed group read in a row is
- * tolerated (the period is skipped, the servos keep their last goals); a hardware error
- * never is. Blind (IMU or servos failed): the wheels stop; the knees hold unless a servo
+ * rearm_tilt_deg, and the attitude estimate settled. A servo missing up to
+ * BALBOT_SAFETY_MOTOR_MISSES_TOLERATED group reads in a row is tolerated (a wheel: the
+ * period is skipped, the servos keep their last goals; a knee: its last position is
+ * used); a hardware error never is. Blind (IMU or servos failed): the wheels stop; the knees hold unless a servo
  * is the problem. A silent host in a driving mode drops to balance in place. */
 #ifndef BALBOT_SAFETY_H
 #define BALBOT_SAFETY_H
@@ -28,9 +29,12 @@
 extern "C" {
 #endif
 
-/* One lost or corrupt status packet must not drop a balancing robot: the first failed
- * group read in a row only skips that period; the next consecutive failure is a fault. */
-#define BALBOT_SAFETY_MOTOR_MISSES_TOLERATED 1u
+/* Lost or corrupt packets must not drop a balancing robot: a servo may miss this many
+ * group reads in a row (a wheel's miss skips the period, the servos keep their last goals;
+ * a knee's runs the step on its last position); one more in a row is a fault. At 2 % of
+ * packets lost a wheel's read fails ~6 % of periods: four in a row ~1e-5 (one per ~7
+ * minutes at 200 Hz); a silent wheel is off after 4 periods (20 ms at 200 Hz). */
+#define BALBOT_SAFETY_MOTOR_MISSES_TOLERATED 3u
 
 /* Refusals: codegen/protocol.toml enum mode_refusal (BALBOT_PROTO_MODE_REFUSAL_*). */
 typedef uint8_t balbot_refusal_t;
@@ -39,7 +43,8 @@ typedef uint8_t balbot_refusal_t;
 typedef struct {
   bool tilt_latched, motor_latched, imu_latched;
   bool imu_bad;          /* the last IMU read failed or was not finite */
-  unsigned motor_misses; /* consecutive tolerated failed group reads */
+  uint8_t motor_misses[4]; /* per servo (HAL_WHEEL_L..HAL_KNEE_R): group reads missed in
+                            * a row */
 } balbot_safety_t;
 
 /* What arming looks at (angles in rad). */
@@ -52,8 +57,9 @@ typedef struct {
 } balbot_arm_inputs_t;
 
 typedef enum {
-  BALBOT_MOTORS_OK,     /* every servo answered, none reports a hardware error */
-  BALBOT_MOTORS_MISSED, /* a tolerated miss: skip this period */
+  BALBOT_MOTORS_OK,     /* the wheels answered, a knee at most missed a tolerated read; no
+                         * hardware error */
+  BALBOT_MOTORS_MISSED, /* a wheel's tolerated miss: skip this period */
   BALBOT_MOTORS_FAILED  /* a fault (bits set): stop */
 } balbot_motors_verdict_t;
 
@@ -69,9 +75,10 @@ balbot_refusal_t balbot_safety_arm(balbot_safety_t *s, const balbot_arm_inputs_t
 const char *balbot_safety_refusal_text(balbot_refusal_t r);
 /* This step's IMU read: latched when it failed while driving (mode not idle). */
 void balbot_safety_imu(balbot_safety_t *s, bool imu_ok, uint8_t mode, uint32_t *faults);
-/* This step's group read; `faults` holds motor_missing from earlier steps. */
-balbot_motors_verdict_t balbot_safety_motors(balbot_safety_t *s, bool answered, bool hw_error,
-                                             uint32_t *faults);
+/* This step's group read: bit i of `answered` set when servo i (HAL_WHEEL_L..HAL_KNEE_R)
+ * answered; `faults` holds motor_missing from earlier steps (then no miss is tolerated). */
+balbot_motors_verdict_t balbot_safety_motors(balbot_safety_t *s, uint8_t answered,
+                                             bool hw_error, uint32_t *faults);
 /* After a step that could not balance because of the servos: latch. */
 void balbot_safety_motors_failed(balbot_safety_t *s);
 /* Blind: do the knees keep holding? Only in an active mode and with the servos healthy. */

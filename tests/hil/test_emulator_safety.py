@@ -89,9 +89,9 @@ def test_a_missing_servo_makes_a_safe_stop_with_the_fault_flag(session) -> None:
     s.run(0.5)
     recs = s.records()
     off = _first(recs, lambda r: r["torque_enable"][0] == 0, after_us=t0)
-    # the first failed read is tolerated (one lost packet must not drop the robot), the
-    # second in a row stops it
-    assert off is not None and off["t_us"] - t0 <= 3 * T_US
+    # three failed reads in a row are tolerated (lost packets must not drop the robot:
+    # safety.h), the fourth stops it: 4 periods, and one for the fault's own step
+    assert off is not None and off["t_us"] - t0 <= 5 * T_US
     tel = s.drain()
     flagged = next(t for t in tel if t["t_us"] > t0 and t["faults"] & P.Fault.MOTOR_MISSING)
     assert flagged["t_us"] - t0 <= 30_000

@@ -1,7 +1,8 @@
 """A lost torque-on (issue 22): torque-on is a sync write with no status packet, so the
-firmware reads Torque Enable (address 64) back, one pair every 4 control periods (each pair
-every 8), and sends it again. Outcome: `--fault torque-lost:id=1` (the left wheel never
-hears the arming packet) leaves that wheel limp for at most 8 + 2 periods (50 ms), and the
+firmware reads Torque Enable (address 64) back, from the period after it was switched on
+(the wheels first) and then one pair every 4 control periods, and sends it again. Outcome:
+`--fault torque-lost:id=1` (the left wheel never hears the arming packet) leaves that wheel
+limp for at most 3 periods (arming, read-back, re-send: the bus-drop test's limit), and the
 robot keeps balancing.
 Robot time only (truth records every 1 ms)."""
 
@@ -28,6 +29,6 @@ def test_a_lost_torque_on_is_read_back_and_resent_within_a_few_periods(session) 
     armed = next(r for r in recs if r["torque_enable"][1] == 1)      # the right wheel took it
     left = next(r for r in recs if r["torque_enable"][0] == 1)
     assert armed["torque_enable"][0] == 0, "test premise: the left wheel missed torque-on"
-    assert left["t_us"] - armed["t_us"] <= 10 * T_US, left["t_us"] - armed["t_us"]
+    assert left["t_us"] - armed["t_us"] <= 3 * T_US, left["t_us"] - armed["t_us"]
     end = recs[-1]
     assert end["torque_enable"] == [1, 1, 1, 1] and abs(end["pitch"]) < math.radians(5)

@@ -80,6 +80,13 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_TORQUE_LOST:
     if (role >= 0 && role < EMU_NUM_SERVOS) w->servo[role].torque_lost++;
     break;
+  case EMU_F_BUS_DROP:
+    w->bus_drop_p = e->a;
+    break;
+  case EMU_F_BUS_CORRUPT:
+    w->bus_corrupt_p = e->a;
+    w->bus_truncate = e->b != 0.0;
+    break;
   case EMU_F_HANG:
     w->hung = true;
     w->stats.hang_us = e->t_us;

@@ -45,26 +45,66 @@ static void silent_servo(uint64_t request_us) {
   w->stats.bus_timeouts++;
 }
 
+/* EMU_F_BUS_DROP: this packet is lost on the TTL bus (noise, a loose connector): no
+ * receiver sees a valid one. Drawn from the bus's own seeded stream, only while p > 0 (a
+ * run without the fault draws nothing). */
+static bool packet_lost(void) {
+  emu_world_t *w = &emu_w;
+  if (!(w->bus_drop_p > 0.0) || emu_rng_uniform(&w->rng_bus) >= w->bus_drop_p) return false;
+  w->stats.bus_packets_lost++;
+  return true;
+}
+
+/* An instruction packet of n bytes on the bus; true when the servos heard it. */
+static bool instruction(uint32_t bytes) {
+  emu_advance_to(emu_w.now_us + bus_us(bytes));
+  if (packet_lost()) return false;
+  emu_servos_heard();
+  return true;
+}
+
+/* Servo i's status packet (data_len bytes of data) in a group read requested at request_us,
+ * as the DynamixelSDK's readRx -> rxPacket sees it (protocol2_packet_handler.cpp): none (a
+ * silent servo, a lost request or a lost status) -> COMM_RX_TIMEOUT at the packet timeout;
+ * a truncated one -> it waits for the rest until the timeout, COMM_RX_CORRUPT; a whole one
+ * whose CRC fails -> COMM_RX_CORRUPT at once. false: the group read ends here, as
+ * hal_opencr.cpp's does on any result but COMM_SUCCESS. */
+static bool status_packet(int i, bool request_heard, uint64_t request_us, uint32_t data_len) {
+  emu_world_t *w = &emu_w;
+  if (!request_heard || !emu_servo_hears(i) || packet_lost()) {
+    silent_servo(request_us);
+    return false;
+  }
+  const uint64_t delay = 2u * w->servo[i].ct[XM430_ADDR_RETURN_DELAY_TIME];
+  const uint32_t bytes = DXL_FRAME + 1 + data_len;
+  if (w->bus_corrupt_p > 0.0 && emu_rng_uniform(&w->rng_bus) < w->bus_corrupt_p) {
+    w->stats.bus_status_corrupt++;
+    if (w->bus_truncate) { /* half of it arrives, the rest never does */
+      emu_advance_to(w->now_us + delay + bus_us(bytes / 2u));
+      silent_servo(request_us);
+    } else {
+      emu_advance_to(w->now_us + delay + bus_us(bytes));
+    }
+    return false;
+  }
+  emu_advance_to(w->now_us + delay + bus_us(bytes));
+  return true;
+}
+
 bool hal_motors_read(hal_motors_t *out) {
   emu_world_t *w = &emu_w;
   memset(out, 0, sizeof *out);
   /* Sync Read of 8 bytes from Present Velocity (128..135) of the four IDs */
-  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + HAL_NUM_MOTORS));
   w->stats.bus_reads++;
-  emu_servos_heard();
+  const bool heard = instruction(DXL_FRAME + 4 + HAL_NUM_MOTORS);
   const uint64_t request_us = w->now_us;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
-    const emu_servo_t *s = &w->servo[i];
-    if (!emu_servo_hears(i)) {
-      silent_servo(request_us);
-      break;
-    }
     /* the servo latches its registers on reception, answers after its Return Delay Time */
+    const emu_servo_t *s = &w->servo[i];
     const int32_t vel = emu_ct_get_s32(s, XM430_ADDR_PRESENT_VELOCITY);
     const int32_t pos = emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION);
     const uint8_t err = s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS];
-    emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] +
-                   bus_us(DXL_FRAME + 1 + DXL_STATUS_DATA));
+    if (!status_packet(i, heard, request_us, DXL_STATUS_DATA)) break;
     out->present_velocity[i] = vel;
     out->present_position[i] = pos;
     out->hw_error[i] = err;
@@ -75,11 +115,11 @@ bool hal_motors_read(hal_motors_t *out) {
   return out->ok_mask == (1u << HAL_NUM_MOTORS) - 1u;
 }
 
-/* Sync Write of `len` bytes to n servos: framing + address 2 + length 2 + n * (ID + data). */
-static void sync_write_time(uint32_t n, uint32_t len) {
-  emu_advance_to(emu_w.now_us + bus_us(DXL_FRAME + 4 + n * (1 + len)));
+/* Sync Write of `len` bytes to n servos: framing + address 2 + length 2 + n * (ID + data).
+ * No status packet: true when the servos heard it (the firmware cannot tell). */
+static bool sync_write(uint32_t n, uint32_t len) {
   emu_w.stats.bus_writes++;
-  emu_servos_heard();
+  return instruction(DXL_FRAME + 4 + n * (1 + len));
 }
 
 void hal_watchdog_start(uint32_t timeout_ms) {
@@ -99,7 +139,7 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
     for (int k = 0; k < 2; k++) {
       emu_advance_to(w->now_us + bus_us(DXL_FRAME + 2 + 1));
       w->stats.bus_writes++;
-      if (!emu_servo_hears(i)) {
+      if (!emu_servo_hears(i) || packet_lost()) { /* no status: the SDK's timeout */
         emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
         ok = false;
         break;
@@ -108,6 +148,11 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
       s->last_rx_us = w->now_us;
       s->ct[XM430_ADDR_BUS_WATCHDOG] = k == 0 ? 0u : units_20ms;
       emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] + bus_us(DXL_FRAME + 1));
+      if (packet_lost()) { /* written, but its status never came: the caller cannot know */
+        emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+        ok = false;
+        break;
+      }
     }
   }
   return ok;
@@ -115,14 +160,14 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
 
 bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_goal_position[2]) {
   emu_world_t *w = &emu_w;
-  sync_write_time(2, 4); /* goal velocity of the wheels */
-  sync_write_time(2, 4); /* goal position of the knees */
+  const bool wheels_heard = sync_write(2, 4); /* goal velocity of the wheels */
+  const bool knees_heard = sync_write(2, 4);  /* goal position of the knees */
   emu_pending_t p = {0};
-  for (int i = 0; i < 2; i++) {
+  for (int i = 0; i < 2; i++) { /* a servo that did not hear keeps its previous goal */
     p.wheel[i] = wheel_goal_velocity[i];
     p.knee[i] = knee_goal_position[i];
-    if (emu_servo_hears(i)) p.reached |= (uint8_t)(1u << i);
-    if (emu_servo_hears(2 + i)) p.reached |= (uint8_t)(1u << (2 + i));
+    if (wheels_heard && emu_servo_hears(i)) p.reached |= (uint8_t)(1u << i);
+    if (knees_heard && emu_servo_hears(2 + i)) p.reached |= (uint8_t)(1u << (2 + i));
   }
   /* the plant sees the goals actuation_latency after the sample they came from, and never
    * before the write has crossed the bus */
@@ -145,7 +190,7 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
  * the bytes left, whoever heard them; so does this. */
 bool hal_motors_torque(bool wheels_on, bool knees_on) {
   emu_world_t *w = &emu_w;
-  sync_write_time(HAL_NUM_MOTORS, 1); /* Torque Enable (64) of all four */
+  if (!sync_write(HAL_NUM_MOTORS, 1)) return true; /* Torque Enable (64) of all four: lost */
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     emu_servo_t *s = &w->servo[i];
     const bool on = i < 2 ? wheels_on : knees_on;
@@ -167,22 +212,15 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
 bool hal_motors_torque_read(bool knees, uint8_t *on) {
   emu_world_t *w = &emu_w;
   *on = 0;
-  emu_advance_to(w->now_us + bus_us(DXL_FRAME + 4 + 2));
   w->stats.torque_reads++;
-  emu_servos_heard();
+  const bool heard = instruction(DXL_FRAME + 4 + 2);
   const uint64_t request_us = w->now_us;
-  bool ok = true;
   for (int i = knees ? 2 : 0; i < (knees ? 4 : 2); i++) {
-    const emu_servo_t *s = &w->servo[i];
-    if (!emu_servo_hears(i)) {
-      silent_servo(request_us);
-      ok = false;
-      break;
-    }
-    if (s->ct[XM430_ADDR_TORQUE_ENABLE]) *on |= (uint8_t)(1u << i);
-    emu_advance_to(w->now_us + 2u * s->ct[XM430_ADDR_RETURN_DELAY_TIME] + bus_us(DXL_FRAME + 1 + 1));
+    const bool te = w->servo[i].ct[XM430_ADDR_TORQUE_ENABLE] != 0u;
+    if (!status_packet(i, heard, request_us, 1)) return false;
+    if (te) *on |= (uint8_t)(1u << i);
   }
-  return ok;
+  return true;
 }
 
 size_t hal_serial_read(uint8_t *buf, size_t max) { return emu_fifo_pop(&emu_w.rx, buf, max); }

@@ -65,7 +65,7 @@ typedef struct {
   size_t pend_head, pend_len;
   emu_event_t events[EMU_EVENT_CAP];
   int n_events;
-  emu_rng_t rng_imu, rng_link, rng_walk;
+  emu_rng_t rng_imu, rng_link, rng_walk, rng_bus;
   double gyro_walk[3]; /* standard Wiener process per gyro axis since cIMU calibrated (sqrt(s)) */
   double imu_noise_scale;
   bool imu_fail;
@@ -80,6 +80,9 @@ typedef struct {
   double imu_yaw_deg; /* cIMU rpy[2] */
   double link_drop_p, link_garble_p;
   bool link_silent;
+  double bus_drop_p;    /* EMU_F_BUS_DROP: probability a Dynamixel packet is lost */
+  double bus_corrupt_p; /* EMU_F_BUS_CORRUPT: probability a status packet is damaged */
+  bool bus_truncate;    /* ... truncated (else: a CRC error) */
   bool host_closed; /* EMU_F_HOST_CLOSED: CDC writes refused */
   bool rx_mark;        /* host bytes arrived since the last goal write, first at rx_mark_us */
   uint64_t rx_mark_us;

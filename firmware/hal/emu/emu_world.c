@@ -129,6 +129,7 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   emu_rng_seed(&w->rng_imu, cfg->seed);
   emu_rng_seed(&w->rng_link, cfg->seed ^ 0x6C696E6B6C696E6Bull);
   emu_rng_seed(&w->rng_walk, cfg->seed ^ 0x77616C6B77616C6Bull); /* "walkwalk" */
+  emu_rng_seed(&w->rng_bus, cfg->seed ^ 0x6275736275736275ull);  /* "busbusbu" */
   w->imu_noise_scale = 1.0;
   w->battery_v = cfg->battery_v;
   w->rx = (emu_fifo_t){.buf = w->rx_buf, .cap = sizeof w->rx_buf};

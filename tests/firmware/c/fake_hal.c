@@ -70,6 +70,11 @@ bool hal_imu_read(hal_imu_t *out) {
 bool hal_motors_read(hal_motors_t *out) {
   fake.motor_reads++;
   *out = fake.motors;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) /* as hal_opencr: only the servos that answered */
+    if (!((fake.motors.ok_mask >> i) & 1u)) {
+      out->present_velocity[i] = out->present_position[i] = 0;
+      out->hw_error[i] = 0;
+    }
   const bool all = (fake.motors.ok_mask & 0x0Fu) == 0x0Fu;
   if (!all) fake.now_us += fake.failed_read_cost_us;
   return all;
@@ -98,6 +103,11 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
 
 bool hal_motors_torque_read(bool knees, uint8_t *on) {
   fake.torque_reads++;
+  if (fake.torque_read_fails > 0) {
+    fake.torque_read_fails--;
+    *on = 0;
+    return false;
+  }
   *on = knees ? (fake.knees_on ? 0x0Cu : 0u) : (fake.wheels_on ? 0x03u : 0u);
   return true;
 }

@@ -27,6 +27,7 @@ typedef struct {
   uint8_t bus_watchdog;        /* the wheels' Bus Watchdog (98) as last written */
   uint32_t bus_watchdog_writes;
   uint32_t torque_reads;       /* hal_motors_torque_read calls */
+  unsigned torque_read_fails;  /* the next N of them get no answer (a lost status packet) */
 } fake_hal_t;
 
 extern fake_hal_t fake;

@@ -196,9 +196,9 @@ static void heartbeats_keep_the_host_alive(void) {
 static void a_silent_servo_stops_safely_without_stalling_the_loop(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
-  /* each read with a silent servo waits the bus timeout: ~35 ms with a port handler whose
-   * LATENCY_TIMER is 16 ms (the worst case; ~11 ms with 4 ms), see hal_opencr.cpp */
-  fake.failed_read_cost_us = 35000u;
+  /* each read with a silent servo waits the packet timeout: HAL_MOTORS_READ_TIMEOUT_MS
+   * (2 ms), counted in millis() ticks: fires within 3 ms (hal_opencr.cpp) */
+  fake.failed_read_cost_us = 3000u;
   fake.motors.ok_mask = 0x07u;       /* right knee silent */
   const uint32_t steps0 = st->steps, reads0 = fake.motor_reads;
   run_for(2000000);
@@ -229,13 +229,35 @@ static void one_lost_status_packet_does_not_drop_the_robot(void) {
         "one lost packet raised a motor fault (faults 0x%x)", (unsigned)st->faults);
   CHECK(fake.wheels_on, "one lost packet turned the wheels off");
   CHECK(st->mode == BALBOT_MODE_BALANCE, "one lost packet left mode balance");
-  /* two in a row are a fault */
+  /* three in a row are tolerated too (BALBOT_SAFETY_MOTOR_MISSES_TOLERATED), four are a
+   * fault */
   const uint32_t reads1 = fake.motor_reads;
   fake.motors.ok_mask = 0x07u;
-  while (fake.motor_reads < reads1 + 2u) run_for(PERIOD / 5);
+  while (fake.motor_reads < reads1 + 3u) run_for(PERIOD / 5);
+  CHECK(!(st->faults & BALBOT_FAULT_MOTOR_MISSING) && fake.wheels_on,
+        "three failed reads in a row dropped the robot (faults 0x%x)", (unsigned)st->faults);
+  while (fake.motor_reads < reads1 + 4u) run_for(PERIOD / 5);
   run_for(PERIOD);
-  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "two failed reads in a row: no fault");
-  CHECK(!fake.wheels_on, "two failed reads in a row: wheels still on");
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "four failed reads in a row: no fault");
+  CHECK(!fake.wheels_on, "four failed reads in a row: wheels still on");
+}
+
+/* Issue 22: a knee's lost status packet does not skip the step (the wheels answered): it
+ * runs on the knee's last position, not on the empty fields of the partial read. */
+static void a_knees_lost_status_runs_the_step_on_its_last_position(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  run_for(4 * PERIOD);
+  const float knee_r = st->knee_r;
+  const uint32_t steps0 = st->steps, writes0 = fake.motor_writes, reads0 = fake.motor_reads;
+  fake.motors.ok_mask = 0x07u; /* the right knee's status is lost */
+  while (fake.motor_reads == reads0) run_for(1000u);
+  fake.motors.ok_mask = 0x0Fu;
+  CHECK(st->steps == steps0 + 1u && fake.motor_writes == writes0 + 1u, "the step was skipped");
+  CHECK(fabsf(st->knee_r - knee_r) < 1e-3f, "knee_r %g -> %g", (double)knee_r,
+        (double)st->knee_r);
+  CHECK(fake.wheels_on && !(st->faults & BALBOT_FAULT_MOTOR_MISSING), "faults 0x%x",
+        (unsigned)st->faults);
 }
 
 static void a_servo_hardware_error_stops_safely(void) {
@@ -334,6 +356,28 @@ static void the_watchdogs_are_started_refreshed_and_set_on_arming(void) {
   run_for(2 * PERIOD);
   CHECK(fake.bus_watchdog_writes == 3u, "%u writes after a 1 s stall",
         (unsigned)fake.bus_watchdog_writes);
+}
+
+/* Issue 22: torque is read back from the period after it was switched on, so a lost
+ * torque-on costs ~2 periods (read back, re-sent), not a whole verify cycle (8); a
+ * read-back that got no answer (a lost status packet) is asked again the next period. */
+static void torque_is_read_back_after_arming_and_again_after_no_answer(void) {
+  boot();
+  fake.torque_lost = 1; /* the arming torque-on never arrives */
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused (faults 0x%x)",
+        (unsigned)st->faults);
+  /* the arming step comes within one period, the read-back one period on, the re-send the
+   * period after */
+  run_for(3 * PERIOD + 1000u);
+  CHECK(fake.wheels_on && fake.knees_on, "a lost torque-on not re-sent 3 periods after arming");
+  run_for(8 * PERIOD);
+  fake.torque_read_fails = 1;
+  const uint32_t r0 = fake.torque_reads;
+  while (fake.torque_reads == r0) run_for(1000u); /* the read-back without an answer */
+  const uint64_t t_fail = fake.now_us;
+  while (fake.torque_reads == r0 + 1u) run_for(1000u);
+  CHECK(fake.now_us - t_fail <= PERIOD, "asked again %u us after no answer",
+        (unsigned)(fake.now_us - t_fail));
 }
 
 static void idle_keeps_every_servo_limp(void) {
@@ -902,12 +946,14 @@ static const test_t TESTS[] = {
     T(heartbeats_keep_the_host_alive),
     T(a_silent_servo_stops_safely_without_stalling_the_loop),
     T(one_lost_status_packet_does_not_drop_the_robot),
+    T(a_knees_lost_status_runs_the_step_on_its_last_position),
     T(a_servo_hardware_error_stops_safely),
     T(an_imu_failure_turns_the_wheels_off),
     T(overruns_are_counted_and_flagged),
     T(a_late_start_runs_one_step_not_a_burst),
     T(the_loop_runs_at_the_control_rate),
     T(the_watchdogs_are_started_refreshed_and_set_on_arming),
+    T(torque_is_read_back_after_arming_and_again_after_no_answer),
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),

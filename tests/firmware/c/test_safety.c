@@ -136,32 +136,47 @@ static void an_imu_failure_latches_only_while_driving(void) {
   CHECK(!balbot_safety_may_drive(&s, BALBOT_MODE_BALANCE));
 }
 
-static void one_failed_group_read_is_tolerated_the_second_is_a_fault(void) {
+/* Issue 22, 2 % of bus packets lost: a servo may miss three group reads in a row (safety.h:
+ * BALBOT_SAFETY_MOTOR_MISSES_TOLERATED), the fourth is a fault. A wheel's miss skips the
+ * period; a knee's alone lets the step run on its last position. */
+static void three_missed_reads_in_a_row_are_tolerated_the_fourth_is_a_fault(void) {
   balbot_safety_t s;
   balbot_safety_init(&s);
   uint32_t faults = 0;
-  CHECK(balbot_safety_motors(&s, false, false, &faults) == BALBOT_MOTORS_MISSED);
-  CHECK(faults == 0);
-  CHECK(balbot_safety_motors(&s, false, false, &faults) == BALBOT_MOTORS_FAILED);
+  const uint8_t all = 0x0F, no_left_wheel = 0x0E, no_right_knee = 0x07;
+  for (int k = 0; k < 3; k++) {
+    CHECK(balbot_safety_motors(&s, no_left_wheel, false, &faults) == BALBOT_MOTORS_MISSED);
+    CHECK(faults == 0);
+  }
+  CHECK(balbot_safety_motors(&s, no_left_wheel, false, &faults) == BALBOT_MOTORS_FAILED);
   CHECK(faults == BALBOT_FAULT_MOTOR_MISSING);
   /* while motor_missing is set, no further miss is tolerated */
-  CHECK(balbot_safety_motors(&s, true, false, &faults) == BALBOT_MOTORS_OK);
+  CHECK(balbot_safety_motors(&s, all, false, &faults) == BALBOT_MOTORS_OK);
   CHECK(faults == 0);
-  CHECK(balbot_safety_motors(&s, false, false, &faults) == BALBOT_MOTORS_MISSED);
-  CHECK(balbot_safety_motors(&s, true, false, &faults) == BALBOT_MOTORS_OK); /* count reset */
-  CHECK(balbot_safety_motors(&s, false, false, &faults) == BALBOT_MOTORS_MISSED);
+  CHECK(balbot_safety_motors(&s, 0x00, false, &faults) == BALBOT_MOTORS_MISSED);
+  CHECK(balbot_safety_motors(&s, all, false, &faults) == BALBOT_MOTORS_OK); /* count reset */
+  for (int k = 0; k < 3; k++)
+    CHECK(balbot_safety_motors(&s, 0x00, false, &faults) == BALBOT_MOTORS_MISSED);
+  CHECK(balbot_safety_motors(&s, all, false, &faults) == BALBOT_MOTORS_OK);
+  /* a knee's misses: the step runs (wheels fresh) until the fourth in a row */
+  for (int k = 0; k < 3; k++) {
+    CHECK(balbot_safety_motors(&s, no_right_knee, false, &faults) == BALBOT_MOTORS_OK);
+    CHECK(faults == 0);
+  }
+  CHECK(balbot_safety_motors(&s, no_right_knee, false, &faults) == BALBOT_MOTORS_FAILED);
+  CHECK(faults == BALBOT_FAULT_MOTOR_MISSING);
   faults = BALBOT_FAULT_MOTOR_MISSING;
-  s.motor_misses = 0;
-  CHECK(balbot_safety_motors(&s, false, false, &faults) == BALBOT_MOTORS_FAILED);
+  balbot_safety_init(&s);
+  CHECK(balbot_safety_motors(&s, no_left_wheel, false, &faults) == BALBOT_MOTORS_FAILED);
 }
 
 static void a_hardware_error_is_never_tolerated(void) {
   balbot_safety_t s;
   balbot_safety_init(&s);
   uint32_t faults = 0;
-  CHECK(balbot_safety_motors(&s, true, true, &faults) == BALBOT_MOTORS_FAILED);
+  CHECK(balbot_safety_motors(&s, 0x0F, true, &faults) == BALBOT_MOTORS_FAILED);
   CHECK(faults == BALBOT_FAULT_MOTOR_ERROR);
-  CHECK(balbot_safety_motors(&s, false, true, &faults) == BALBOT_MOTORS_FAILED);
+  CHECK(balbot_safety_motors(&s, 0x00, true, &faults) == BALBOT_MOTORS_FAILED);
   CHECK(faults == (BALBOT_FAULT_MOTOR_ERROR | BALBOT_FAULT_MOTOR_MISSING));
   balbot_safety_motors_failed(&s);
   CHECK(s.motor_latched && !balbot_safety_may_drive(&s, BALBOT_MODE_BALANCE));
@@ -235,7 +250,7 @@ static const test_t tests[] = {
     T(arming_clears_the_latches_and_only_the_tilt_and_imu_bits),
     T(a_refused_arm_changes_nothing),
     T(an_imu_failure_latches_only_while_driving),
-    T(one_failed_group_read_is_tolerated_the_second_is_a_fault),
+    T(three_missed_reads_in_a_row_are_tolerated_the_fourth_is_a_fault),
     T(a_hardware_error_is_never_tolerated),
     T(blind_knees_hold_only_in_an_active_mode_with_healthy_servos),
     T(a_silent_host_drops_every_driving_mode_to_balance),
