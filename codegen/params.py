@@ -41,6 +41,8 @@ _INT_CONSTANTS = {
     "velocity_i_gain": "DXL_VELOCITY_I_GAIN",
     "velocity_limit_units": "WHEEL_GOAL_LIMIT",
     "knee_zero_ticks": "KNEE_ZERO_TICKS",
+    "knee_profile_velocity": "DXL_KNEE_PROFILE_VELOCITY",
+    "knee_profile_acceleration": "DXL_KNEE_PROFILE_ACCELERATION",
     "track_queue_points": "TRACK_QUEUE_POINTS",
 }
 

@@ -257,6 +257,22 @@ def enum_name(enum: str, value: int) -> str:
     return ev.name if ev else f"?({value})"
 
 
+def enum_text(enum: str, value: int) -> str:
+    """The wire text (protocol.toml ``text``) of a value, else its name:
+    ``enum_text("servo_setup", 2) -> "not an XM430-W350"``."""
+    ev = SPEC.enums[enum].by_value(value)
+    return (ev.text or ev.name) if ev else f"?({value})"
+
+
+def servo_setup_summary(info: Any) -> str:
+    """What a hello_reply says of the servos: ``"servo 3: not an XM430-W350"``, or
+    ``"set up (1 reboot recovered)"``."""
+    n = int(info.servo_reboots)
+    if info.servo_setup == 0:
+        return "set up" + (f" ({n} reboot{'s' if n != 1 else ''} recovered)" if n else "")
+    return f"servo {info.servo_setup_id}: {enum_text('servo_setup', info.servo_setup)}"
+
+
 def enum_by_text(enum: str, text: str) -> int | None:
     """The value of ``enum`` whose wire text (protocol.toml ``text``) is ``text``, or None:
     ``enum_by_text("mode_refusal", "not upright") -> ModeRefusal.NOT_UPRIGHT``."""

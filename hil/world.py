@@ -66,7 +66,8 @@ class EmuStats(C.Structure):
         "host_tx_overflow", "last_goal_write_us", "last_goal_apply_us", "last_rx_us",
         "records_dropped", "rx_to_actuation_us", "rx_to_actuation_count",
         "usb_writes_refused", "nv_page_transfers", "board_resets", "bus_watchdog_trips",
-        "hang_us", "torque_reads", "bus_packets_lost", "bus_status_corrupt")]
+        "hang_us", "torque_reads", "bus_packets_lost", "bus_status_corrupt",
+        "servo_reboots")]
 
 
 def _index(names: list[str], name: str) -> int:

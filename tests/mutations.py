@@ -210,6 +210,53 @@ MUTATIONS: list[Mutation] = [
              ("tests/firmware/test_core.py::test_core["
               "a_knees_lost_status_runs_the_step_on_its_last_position]",),
              "issue 22: a partial group read's zeros taken as a knee's position"),
+    Mutation("servo-setup-verdict-ignored", "firmware/core/balbot.c",
+             ".servos_set_up = g.setup.state == BALBOT_PROTO_SERVO_SETUP_OK,",
+             ".servos_set_up = true,",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_a_wrong_servo_at_boot_refuses_to_arm_naming_it",
+              "tests/firmware/test_core.py::test_core["
+              "a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again]"),
+             "issue 22: a wrong or rebooted servo must refuse arming"),
+    Mutation("servo-reboot-not-detected", "firmware/core/balbot.c",
+             "      if (lost) servo_rebooted(lost);\n",
+             "",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_a_rebooted_wheel_stops_the_robot_and_it_rearms_only_after_a_new_setup",
+              "tests/firmware/test_core.py::test_core["
+              "a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again]"),
+             "issue 22: a rebooted servo re-armed on factory gains"),
+    Mutation("servo-setup-not-checked-in-idle", "firmware/core/balbot.c",
+             "    servo_setup_check();\n",
+             "",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_a_brownout_while_idle_is_found_before_arming",),
+             "issue 22: a brownout while limp went unnoticed until after arming"),
+    Mutation("servo-setup-not-retried", "firmware/core/balbot.c",
+             "  servo_setup_retry();\n",
+             "",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_a_rebooted_wheel_stops_the_robot_and_it_rearms_only_after_a_new_setup",),
+             "issue 22: a rebooted servo was never set up again"),
+    Mutation("knee-goal-not-from-present", "firmware/core/balbot.c",
+             "  if (apply_torque(now, true, true)) {",
+             "  if (apply_torque(now, true, true) && false) {",
+             ("tests/firmware/test_core.py::test_core["
+              "arming_starts_the_knee_goal_from_the_present_position]",),
+             "issue 22: a knee that sagged while limp snapped back on arming"),
+    Mutation("emu-setup-model-unchecked", "firmware/hal/emu/emu_hal.c",
+             "if (emu_ct_get(t, XM430_ADDR_MODEL_NUMBER, 2) != XM430_DEFAULT_MODEL_NUMBER)",
+             "if (false)",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_a_wrong_servo_at_boot_refuses_to_arm_naming_it",),
+             "issue 22: a servo of another model passed set-up"),
+    Mutation("emu-setup-knee-profiles-not-written", "firmware/hal/emu/emu_hal.c",
+             "    *addr = XM430_ADDR_PROFILE_ACCELERATION;\n    emu_ct_put(bytes, 0, "
+             "BALBOT_DXL_KNEE_PROFILE_ACCELERATION, 4);",
+             "    *addr = XM430_ADDR_PROFILE_ACCELERATION;\n    emu_ct_put(bytes, 0, 0, 4);",
+             ("tests/hil/test_emulator_servo_setup.py::"
+              "test_boot_sets_every_servo_up_and_verifies_it",),
+             "issue 22: knee Profile Acceleration left unlimited"),
     Mutation("iwdg-never-started", "firmware/core/balbot.c",
              "  hal_watchdog_start(IWDG_TIMEOUT_MS);\n",
              "",

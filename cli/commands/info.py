@@ -61,6 +61,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({
             "port": port, **P.to_dict(info), "spec_hash": f"0x{info.spec_hash:08x}",
             "mode": P.enum_name("mode", info.mode), "faults": P.fault_names(info.faults),
+            "servo_setup": P.enum_name("servo_setup", info.servo_setup),
+            "servos": P.servo_setup_summary(info),
             "host": {"protocol_version": P.PROTOCOL_VERSION,
                      "spec_hash": f"0x{P.SPEC_HASH:08x}",
                      "robot_digest": host_robot.digest()}}, indent=2))
@@ -83,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     t.add_row("parameters", str(info.param_count),
               compare(info.param_count, len(host_robot.tunables())))
     t.add_row("mode", P.enum_name("mode", info.mode), "")
+    servos = P.servo_setup_summary(info)
+    t.add_row("servos", servos if info.servo_setup == 0 else f"[red]{servos}[/]", "")
     faults = P.fault_names(info.faults)
     t.add_row("faults", f"[yellow]{', '.join(faults)}[/]" if faults else "none", "")
     Console().print(t)

@@ -41,6 +41,8 @@
 #define BUS_WATCHDOG_UNITS 5u    /* x 20 ms */
 #define BUS_QUIET_US 80000u      /* a bus this quiet may have tripped a wheel's watchdog */
 #define IWDG_TIMEOUT_MS 2000u
+#define SETUP_RETRY_US 500000u   /* idle with a servo not set up: set-up tried again this often */
+#define SETUP_CHECK_STEPS 8u     /* idle: one pair's set-up RAM items read back this often */
 
 typedef struct {
   uint64_t t_us; /* robot time the point refers to */
@@ -78,13 +80,78 @@ static struct {
   uint64_t goals_sent_us;      /* the last goal write (the bus's heartbeat) */
   bool torque_check_knees;     /* the pair the next read-back is of */
   uint64_t torque_sent_us;     /* when the last torque write went out */
+  balbot_servo_setup_t setup;  /* hal_motors_setup's verdict, or rebooted */
+  uint64_t setup_retry_us;     /* idle: the next set-up attempt */
+  unsigned setup_check;        /* idle steps since the last set-up read-back */
+  bool setup_check_knees;      /* the pair it is of */
 } g;
+
+static const uint8_t DXL_ID[HAL_NUM_MOTORS] = {BALBOT_DXL_ID_WHEEL_L, BALBOT_DXL_ID_WHEEL_R,
+                                               BALBOT_DXL_ID_KNEE_L, BALBOT_DXL_ID_KNEE_R};
 
 static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
 static float P(unsigned id) { return g.param[id]; }
 static void set_fault(uint32_t bit, bool on) {
   if (on) g.st.faults |= bit;
   else g.st.faults &= ~bit;
+}
+
+/* ---- servo set-up ------------------------------------------------------------------ */
+
+const balbot_servo_setup_t *balbot_servo_setup(void) { return &g.setup; }
+
+/* The set-up (hal_motors_setup: checks, RAM items written and read back). Torque is off
+ * (boot, idle). A rebooted servo counts as recovered once it passes again. */
+static void servo_setup_run(void) {
+  int motor = -1;
+  const uint8_t was = g.setup.state;
+  const uint8_t r = hal_motors_setup(&motor);
+  g.setup.state = r;
+  g.setup.id = r == BALBOT_PROTO_SERVO_SETUP_OK || motor < 0 || motor >= HAL_NUM_MOTORS
+                   ? 0u : DXL_ID[motor];
+  if (r == BALBOT_PROTO_SERVO_SETUP_OK && was == BALBOT_PROTO_SERVO_SETUP_REBOOTED)
+    g.setup.reboots++;
+  set_fault(BALBOT_FAULT_SERVO_SETUP, r != BALBOT_PROTO_SERVO_SETUP_OK);
+}
+
+/* A servo's RAM settings are back at their defaults (it rebooted: a brownout, a Reboot):
+ * its gains or profiles are the factory ones, its Bus Watchdog off. Stop (the motor latch:
+ * wheels off until re-armed) and refuse arming until idle has run the set-up again. */
+static void servo_rebooted(uint8_t lost) {
+  int i = 0;
+  while (i < HAL_NUM_MOTORS - 1 && !((lost >> i) & 1u)) i++;
+  g.setup.state = BALBOT_PROTO_SERVO_SETUP_REBOOTED;
+  g.setup.id = DXL_ID[i];
+  set_fault(BALBOT_FAULT_SERVO_SETUP, true);
+  balbot_safety_motors_failed(&g.safe);
+  g.bus_dog_stale = true;
+  g.torque_known = false;
+}
+
+/* Idle (the robot stopped) with a servo not set up: try the set-up again, outside any
+ * control step; the steps it covered are skipped, not counted as overruns. */
+static void servo_setup_retry(void) {
+  const uint64_t now = hal_time_us();
+  if (g.st.mode != BALBOT_MODE_IDLE || g.setup.state == BALBOT_PROTO_SERVO_SETUP_OK ||
+      now < g.setup_retry_us)
+    return;
+  servo_setup_run();
+  const uint64_t end = hal_time_us();
+  g.setup_retry_us = end + SETUP_RETRY_US;
+  while (g.next_us <= end) g.next_us += BALBOT_CONTROL_PERIOD_US;
+}
+
+/* Not driving: one pair's set-up RAM items read back every SETUP_CHECK_STEPS periods, so a
+ * servo that rebooted while limp (its torque reads off either way) is found before arming. */
+static void servo_setup_check(void) {
+  if (g.setup.state != BALBOT_PROTO_SERVO_SETUP_OK || g.motors.ok_mask != ALL_MOTORS ||
+      ++g.setup_check < SETUP_CHECK_STEPS)
+    return;
+  uint8_t lost = 0;
+  if (!hal_motors_setup_read(g.setup_check_knees, &lost)) return; /* again next period */
+  g.setup_check = 0;
+  g.setup_check_knees = !g.setup_check_knees;
+  if (lost) servo_rebooted(lost);
 }
 
 void balbot_init(void) {
@@ -100,14 +167,17 @@ void balbot_init(void) {
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   balbot_link_init();
-  /* the step grid starts here: the first step one period on, after the Bus Watchdog
-   * write below (~1 ms), whose delay must neither shift the grid nor overrun a step */
+  /* the step grid starts here; its first step comes after the servo set-up and the Bus
+   * Watchdog write below (~10 ms of packets), on the grid, so neither shifts it nor
+   * counts as an overrun */
+  const uint64_t t0 = hal_time_us();
   g.started = true;
-  g.next_us = hal_time_us() + BALBOT_CONTROL_PERIOD_US;
+  servo_setup_run();
   /* at boot, outside any control step (four writes with status take ~1 ms: more than a
    * fast loop's slack); re-written on arming only when it may have tripped */
   g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
   g.goals_sent_us = hal_time_us();
+  g.next_us = t0 + BALBOT_CONTROL_PERIOD_US * (1u + (g.goals_sent_us - t0) / BALBOT_CONTROL_PERIOD_US);
   hal_watchdog_start(IWDG_TIMEOUT_MS);
 }
 
@@ -144,7 +214,9 @@ bool balbot_set_mode(balbot_mode_t mode) {
     /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): safety.c decides.
      * A refused command does not feed the watchdog. */
     const balbot_arm_inputs_t in = {
-        .have_ticks = g.have_ticks, .pitch = g.st.pitch, .lib_pitch = g.lib_pitch,
+        .have_ticks = g.have_ticks,
+        .servos_set_up = g.setup.state == BALBOT_PROTO_SERVO_SETUP_OK,
+        .pitch = g.st.pitch, .lib_pitch = g.lib_pitch,
         .acc_tilt = g.acc_tilt, .rearm_tilt = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD,
         .att_settle = g.state[BALBOT_STATE_ATT_SETTLE], .att_settle_s = P(BALBOT_P_ATT_SETTLE_S),
         .period_s = BALBOT_CONTROL_T};
@@ -324,12 +396,14 @@ static void update_battery(void) {
   else if (g.battery_filt > lo + BATTERY_HYST_V) set_fault(BALBOT_FAULT_LOW_BATTERY, false);
 }
 
-static void apply_torque(uint64_t now, bool wheels, bool knees) {
+/* true when this call switched the knees' torque on */
+static bool apply_torque(uint64_t now, bool wheels, bool knees) {
   /* A sync write gets no status packet, so "sent" is not "received": while the wheels are
    * meant to be off, torque-off is re-sent every TORQUE_REFRESH_US in case a packet was
    * lost. Remembered only once the write went out: a failed write is retried next period. */
   const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
-  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
+  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh)
+    return false;
   const bool wheels_up = wheels && !(g.torque_known && g.wheels_cmd_on);
   const bool knees_up = knees && !(g.torque_known && g.knees_cmd_on);
   /* arming the wheels: rewrite their Bus Watchdog first when it may have tripped (the bus
@@ -348,7 +422,9 @@ static void apply_torque(uint64_t now, bool wheels, bool knees) {
     g.wheels_cmd_on = wheels;
     g.knees_cmd_on = knees;
     g.torque_sent_us = now;
+    return knees_up;
   }
+  return false;
 }
 
 /* A goal write went out now: the bus's heartbeat for the wheels' Bus Watchdog. A gap longer
@@ -403,7 +479,7 @@ static bool fill_reference(uint64_t now, float ref[BALBOT_REF_N]) {
 /* Wheels off: torque off (re-sent periodically) and zero goal velocities every period, so a
  * lost torque-off packet never leaves a wheel running on its last goal. */
 static void wheels_off(uint64_t now, bool knees_hold) {
-  apply_torque(now, false, knees_hold);
+  (void)apply_torque(now, false, knees_hold);
   const int32_t stop[2] = {0, 0};
   (void)hal_motors_write(stop, g.st.knee_goal);
   goals_sent(now);
@@ -532,6 +608,7 @@ static void control_step(uint64_t now) {
                      &st->faults);
   if (!balbot_safety_may_drive(&g.safe, st->mode)) {
     wheels_off(now, st->mode != BALBOT_MODE_IDLE);
+    servo_setup_check();
     return;
   }
 
@@ -545,7 +622,15 @@ static void control_step(uint64_t now) {
     wheel[i] = isfinite(w) ? (int32_t)w : 0;
     knee[i] = isfinite(k) ? (int32_t)k : st->knee_goal[i];
   }
-  apply_torque(now, true, true);
+  if (apply_torque(now, true, true)) {
+    /* the knees' torque goes on now: their first goal is where they are (a knee that sagged
+     * while limp is not snapped back; the Profile Velocity limits the way to the law's) */
+    for (int i = 0; i < 2; ++i) {
+      const int32_t p = g.motors.present_position[HAL_KNEE_L + i];
+      knee[i] = p < BALBOT_KNEE_GOAL_MIN ? BALBOT_KNEE_GOAL_MIN
+                : p > BALBOT_KNEE_GOAL_MAX ? BALBOT_KNEE_GOAL_MAX : p;
+    }
+  }
   (void)hal_motors_write(wheel, knee);
   goals_sent(now);
   /* Torque-on went out as a sync write (no status packet): read it back every few periods
@@ -555,8 +640,13 @@ static void control_step(uint64_t now) {
   if (++g.torque_check >= TORQUE_VERIFY_STEPS && g.motors.ok_mask == ALL_MOTORS) {
     const uint8_t pair = g.torque_check_knees ? 0x0Cu : 0x03u;
     uint8_t on = 0;
-    if (hal_motors_torque_read(g.torque_check_knees, &on)) {
-      if ((on & pair) != pair) g.torque_known = false;
+    uint8_t lost = 0;
+    if (hal_motors_torque_read(g.torque_check_knees, &on) &&
+        ((on & pair) == pair || hal_motors_setup_read(g.torque_check_knees, &lost))) {
+      /* off where it should be on: a lost torque-on (send it again), or a servo that
+       * rebooted (its set-up RAM items are the defaults: stop) */
+      if (lost) servo_rebooted(lost);
+      else if ((on & pair) != pair) g.torque_known = false;
       g.torque_check = 0;
       g.torque_check_knees = !g.torque_check_knees;
     } else {
@@ -571,6 +661,7 @@ static void control_step(uint64_t now) {
 
 void balbot_poll(void) {
   balbot_link_poll();
+  servo_setup_retry();
   const uint64_t now = hal_time_us();
   if (!g.started) {
     g.started = true;

@@ -33,7 +33,8 @@ enum {
   BALBOT_FAULT_IMU = 0x0010u,           /* IMU not ready or not finite; latched while driving */
   BALBOT_FAULT_LOW_BATTERY = 0x0020u,   /* battery below low_battery_v */
   BALBOT_FAULT_OVERRUN = 0x0040u,       /* a control step overran (set for 1 s; see overruns) */
-  BALBOT_FAULT_TRACK_STARVED = 0x0080u  /* track mode: no future reference point queued */
+  BALBOT_FAULT_TRACK_STARVED = 0x0080u, /* track mode: no future reference point queued */
+  BALBOT_FAULT_SERVO_SETUP = 0x0100u     /* a servo failed its set-up check or rebooted */
 };
 
 /* Controller selection: SMC of the paper, the LQR baseline, or SMC + FBFN compensation. */
@@ -69,6 +70,14 @@ bool balbot_param_set(uint16_t id, float value); /* false: refused, value unchan
 const char *balbot_param_refusal(uint16_t id, float value);
 
 const balbot_status_t *balbot_status(void);
+
+/* The servo set-up's state (hello_reply.servo_setup, servo_setup_id, servo_reboots). */
+typedef struct {
+  uint8_t state;    /* BALBOT_PROTO_SERVO_SETUP_* */
+  uint8_t id;       /* Dynamixel ID of the servo it is about, 0: none */
+  uint16_t reboots; /* servo reboots detected and recovered since boot */
+} balbot_servo_setup_t;
+const balbot_servo_setup_t *balbot_servo_setup(void);
 
 #ifdef __cplusplus
 }

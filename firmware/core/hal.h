@@ -64,6 +64,21 @@ bool hal_motors_torque(bool wheels_on, bool knees_on);
  * false when a servo did not answer (*on then has the bits of those that did). */
 bool hal_motors_torque_read(bool knees, uint8_t *on);
 
+/* Servo set-up (what balbot_opencr_setup did once, now also after a servo lost its RAM
+ * settings), torque off: every servo pinged (Model Number 1020, Firmware Version), Operating
+ * Mode (written when it differs, EEPROM: torque off), Drive Mode, Velocity Limit (44) and
+ * the position limits checked, then the RAM items the robot needs written and read back:
+ * the wheels' Velocity I/P gains (76/78), the knees' Profile Acceleration/Velocity
+ * (108/112). Returns a BALBOT_PROTO_SERVO_SETUP_* verdict (codegen/protocol.toml), *motor
+ * the first servo (HAL_WHEEL_L..HAL_KNEE_R) that is not right. Blocks: ~10 ms of packets. */
+uint8_t hal_motors_setup(int *motor);
+#define HAL_XM430_MIN_FIRMWARE 38u /* assumed minimum for Bus Watchdog (98): not checked
+                                    * against the e-manual here */
+/* One group (sync) read of the RAM items hal_motors_setup wrote, of a pair (the wheels'
+ * gains or, knees, the knees' profiles): bit i of *lost set when motor i's differ from
+ * what set-up wrote (the servo rebooted: a brownout, a Reboot). false: no answer. */
+bool hal_motors_setup_read(bool knees, uint8_t *lost);
+
 /* Host serial link (USB CDC on the OpenCR). Neither call ever blocks.
  * hal_serial_write is all or nothing, like the OpenCR core's CDC_Itf_Write: it returns len
  * when the whole buffer fitted the TX ring, 0 when it did not fit or no host has the port

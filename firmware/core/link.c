@@ -23,6 +23,7 @@ BALBOT_STATIC_ASSERT(BALBOT_FAULT_IMU == BALBOT_PROTO_FAULT_IMU, "fault bits");
 BALBOT_STATIC_ASSERT(BALBOT_FAULT_LOW_BATTERY == BALBOT_PROTO_FAULT_LOW_BATTERY, "fault bits");
 BALBOT_STATIC_ASSERT(BALBOT_FAULT_OVERRUN == BALBOT_PROTO_FAULT_OVERRUN, "fault bits");
 BALBOT_STATIC_ASSERT(BALBOT_FAULT_TRACK_STARVED == BALBOT_PROTO_FAULT_TRACK_STARVED, "fault bits");
+BALBOT_STATIC_ASSERT(BALBOT_FAULT_SERVO_SETUP == BALBOT_PROTO_FAULT_SERVO_SETUP, "fault bits");
 BALBOT_STATIC_ASSERT(BALBOT_MODE_ONBOARD == BALBOT_PROTO_MODE_ONBOARD &&
                    BALBOT_MODE_TRACK == BALBOT_PROTO_MODE_TRACK &&
                    BALBOT_MODE_TELEOP == BALBOT_PROTO_MODE_TELEOP &&
@@ -133,6 +134,10 @@ static void send_hello_reply(void) {
   m.param_count = (uint16_t)BALBOT_PARAM_COUNT;
   m.mode = st->mode;
   m.faults = (uint16_t)st->faults;
+  const balbot_servo_setup_t *su = balbot_servo_setup();
+  m.servo_setup = su->state;
+  m.servo_setup_id = su->id;
+  m.servo_reboots = su->reboots;
   uint8_t buf[BALBOT_MSG_HELLO_REPLY_FRAME_MAX];
   send(buf, balbot_msg_hello_reply_encode(buf, sizeof buf, L.seq, &m));
 }

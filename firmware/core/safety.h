@@ -50,6 +50,7 @@ typedef struct {
 /* What arming looks at (angles in rad). */
 typedef struct {
   bool have_ticks;                   /* the last step sensed everything */
+  bool servos_set_up;                /* the servo set-up's verdict is ok (hal_motors_setup) */
   float pitch, lib_pitch, acc_tilt;  /* fused, cIMU's filter, the accelerometer alone */
   float rearm_tilt;                  /* param rearm_tilt_deg, in rad */
   float att_settle, att_settle_s;    /* control_step's settle time, param att_settle_s */

@@ -43,10 +43,10 @@ def _try_to_arm(w: World, until_us: int, recs: list | None = None) -> list[P.Tel
 def test_the_firmware_starts_after_the_imu_calibration(emu_lib: Path) -> None:
     w = _boot(emu_lib, 0.0)
     w.run_until(1000)
-    # begin() blocked until the 512 samples were in; then balbot_init wrote the wheels' Bus
-    # Watchdog (0 then the value to each: 4 Writes of 1 byte with a status packet,
-    # (13 + 11) B x 10 us = 960 us at 1 Mbit/s)
-    assert w.t_us == BOOT_US + 4 * 24 * 10
+    # begin() blocked until the 512 samples were in; then balbot_init set the servos up
+    # (issue 22: ~7 Ping/Read/Write transactions with status per servo, ~0.26 ms each at
+    # 1 Mbit/s) and wrote the wheels' Bus Watchdog (4 x 24 B x 10 us = 960 us): < 10 ms
+    assert BOOT_US + 960 < w.t_us < BOOT_US + 10_000
     w.run_until(BOOT_US + 200_000)
     tel = [f.msg for f in P.Decoder().feed(w.host_tx()) if f.msg.NAME == "telemetry"]
     assert tel and min(t.t_us for t in tel) >= BOOT_US   # nothing from the firmware before

@@ -94,7 +94,8 @@ def test_a_missing_servo_makes_a_safe_stop_with_the_fault_flag(session) -> None:
     assert off is not None and off["t_us"] - t0 <= 5 * T_US
     tel = s.drain()
     flagged = next(t for t in tel if t["t_us"] > t0 and t["faults"] & P.Fault.MOTOR_MISSING)
-    assert flagged["t_us"] - t0 <= 30_000
+    # the 4th failed read, then the next telemetry frame (telemetry_rate_hz 50: 20 ms)
+    assert flagged["t_us"] - t0 <= 4 * T_US + 20_000
     assert all(t["wheel_goal_l"] == 0 for t in tel if t["t_us"] >= flagged["t_us"])
     # the silent servo costs bus timeouts, never the loop rate
     assert s.truth.stats()["bus_timeouts"] >= 1

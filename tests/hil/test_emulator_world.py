@@ -19,6 +19,9 @@ BYTE_US = 10e6 / ROBOT["dxl_baud"]          # 8N1
 READ_US = (18 + 4 * 19) * BYTE_US           # Sync Read of 8 bytes from 4 servos
 WRITE_US = 2 * (14 + 2 * 5) * BYTE_US       # two Sync Writes of 4 bytes to 2 servos
 TORQUE_US = (14 + 4 * 2) * BYTE_US          # Sync Write of Torque Enable to 4 servos
+# idle, every 8th step (issue 22): Sync Read of the set-up RAM items of a pair, the wheels'
+# gains (4 B) or the knees' profiles (8 B): 14 + 2 instruction, 2 x (11 + n) status
+SETUP_READ_US = {n: (16 + 2 * (11 + n)) * BYTE_US for n in (4, 8)}
 # With the wheels off (idle, faults) the core writes zero goals every period and re-sends
 # torque-off every 100 ms: a period costs the goal writes, sometimes the torque write too.
 
@@ -56,7 +59,8 @@ def test_a_silent_servo_costs_the_bus_timeout_in_each_group_read(emu_lib: Path) 
     tel = [f.msg for f in P.Decoder().feed(w.host_tx()) if f.msg.NAME == "telemetry"]
     before = [t for t in tel if t.t_us < BOOT_US + 500_000][-1]
     after = [t for t in tel if t.t_us > BOOT_US + 510_000 and t.faults & P.Fault.MOTOR_MISSING]
-    assert before.loop_time_us - round(READ_US + WRITE_US) in (0, round(TORQUE_US))
+    extra = {0, round(TORQUE_US)} | {round(v) for v in SETUP_READ_US.values()}
+    assert before.loop_time_us - round(READ_US + WRITE_US) in extra
     # the firmware backs off: most periods skip the read; those that read wait the packet
     # timeout (issue 22: HAL_MOTORS_READ_TIMEOUT_MS = 2, in millis() ticks: it fires 2..3 ms
     # after the request) and stop there, as the OpenCR's layer does

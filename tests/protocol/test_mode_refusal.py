@@ -13,7 +13,8 @@ from balbot.host import link
 
 # the nack reasons the firmware sent before issue 22 (docs/design.md, "Modes")
 TEXTS = {"no such mode", "IMU fault", "servo fault", "no sensor data yet", "not upright",
-         "attitude settling"}
+         "attitude settling",
+         "servo set-up"}   # issue 22: a servo failed its set-up check or rebooted
 
 
 def test_every_refusal_has_its_text_and_fits_the_nack() -> None:

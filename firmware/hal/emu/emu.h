@@ -139,6 +139,7 @@ typedef struct {
   uint64_t torque_reads;        /* Torque Enable read-backs (hal_motors_torque_read) */
   uint64_t bus_packets_lost;    /* Dynamixel packets lost (EMU_F_BUS_DROP) */
   uint64_t bus_status_corrupt;  /* status packets damaged (EMU_F_BUS_CORRUPT) */
+  uint64_t servo_reboots;       /* servo RAM areas reset (EMU_F_SERVO_REBOOT, _BROWNOUT) */
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 /* The gyro bias random walk's standard Wiener process per axis (x, y, z; sqrt(s)) now: the

@@ -87,6 +87,23 @@ static void apply_fault(const emu_event_t *e) {
     w->bus_corrupt_p = e->a;
     w->bus_truncate = e->b != 0.0;
     break;
+  case EMU_F_SERVO_REBOOT:
+    emu_servo_reboot(role);
+    break;
+  case EMU_F_SERVO_BROWNOUT: /* the supply dipped below the servos' minimum: all reset */
+    for (int i = 0; i < EMU_NUM_SERVOS; i++) emu_servo_reboot(i);
+    break;
+  case EMU_F_SERVO_MODEL: /* Model Number (0, read-only EEPROM): another servo on that ID */
+    if (role >= 0 && role < EMU_NUM_SERVOS)
+      emu_ct_put(w->servo[role].ct, XM430_ADDR_MODEL_NUMBER, (uint32_t)e->b, 2);
+    break;
+  case EMU_F_SERVO_MODE: /* Operating Mode (11, EEPROM) left at another value */
+    if (role >= 0 && role < EMU_NUM_SERVOS) w->servo[role].ct[XM430_ADDR_OPERATING_MODE] = (uint8_t)e->b;
+    break;
+  case EMU_F_SERVO_VELOCITY_LIMIT: /* Velocity Limit (44, EEPROM) */
+    if (role >= 0 && role < EMU_NUM_SERVOS)
+      emu_ct_set_s32(&w->servo[role], XM430_ADDR_VELOCITY_LIMIT, (int32_t)e->b);
+    break;
   case EMU_F_HANG:
     w->hung = true;
     w->stats.hang_us = e->t_us;

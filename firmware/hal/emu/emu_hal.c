@@ -6,6 +6,7 @@
 #include <stdio.h>
 #include <string.h>
 
+#include "balbot_config.h"
 #include "emu_internal.h"
 
 uint64_t hal_time_us(void) { return emu_w.now_us; }
@@ -277,4 +278,118 @@ bool hal_nv_write(size_t offset, const uint8_t *buf, size_t len) {
   if (f == NULL) return false;
   const bool ok = fwrite(w->nv, 1, sizeof w->nv, f) == sizeof w->nv;
   return fclose(f) == 0 && ok;
+}
+
+/* ---- servo set-up (hal.h hal_motors_setup): the sequence hal_opencr.cpp runs, each
+ * instruction with its status packet (Ping, Read, Write: Protocol 2.0), against the
+ * emulated control tables, at the bus's timing. A silent servo or a lost packet costs the
+ * SDK's timeout (cfg.bus_timeout_us). */
+
+/* An instruction to servo i with `params` parameter bytes; true when it heard it. */
+static bool setup_tx(int i, uint32_t params) {
+  emu_world_t *w = &emu_w;
+  emu_advance_to(w->now_us + bus_us(DXL_FRAME + params));
+  w->stats.bus_writes++;
+  if (!emu_servo_hears(i) || packet_lost()) {
+    emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+    return false;
+  }
+  w->servo[i].last_rx_us = w->now_us;
+  return true;
+}
+
+/* Its status packet with `data` bytes after its Return Delay Time; false: lost (timeout). */
+static bool setup_rx(int i, uint32_t data) {
+  emu_world_t *w = &emu_w;
+  emu_advance_to(w->now_us + 2u * w->servo[i].ct[XM430_ADDR_RETURN_DELAY_TIME] +
+                 bus_us(DXL_FRAME + 1 + data));
+  if (!packet_lost()) return true;
+  emu_advance_to(w->now_us + w->cfg.bus_timeout_us);
+  return false;
+}
+
+/* Read (addr 2 + length 2 parameters) of n bytes. */
+static bool setup_read(int i, uint32_t n) { return setup_tx(i, 4) && setup_rx(i, n); }
+
+/* Write of n bytes at addr (EEPROM items only with torque off: the e-manual's rule). */
+static bool setup_write(int i, uint16_t addr, uint32_t v, int n) {
+  emu_servo_t *s = &emu_w.servo[i];
+  if (!setup_tx(i, 2u + (uint32_t)n)) return false;
+  if (addr >= XM430_EEPROM_END || s->ct[XM430_ADDR_TORQUE_ENABLE] == 0u)
+    emu_ct_put(s->ct, addr, v, n);
+  return setup_rx(i, 0);
+}
+
+/* What set-up writes into RAM: the wheels' Velocity I, P gains (76, 78), the knees'
+ * Profile Acceleration, Velocity (108, 112), as the contiguous bytes one write sends. */
+static void setup_ram(int i, uint16_t *addr, uint8_t *bytes, int *n) {
+  if (i < 2) {
+    *addr = XM430_ADDR_VELOCITY_I_GAIN;
+    emu_ct_put(bytes, 0, BALBOT_DXL_VELOCITY_I_GAIN, 2);
+    emu_ct_put(bytes, 2, BALBOT_DXL_VELOCITY_P_GAIN, 2);
+    *n = 4;
+  } else {
+    *addr = XM430_ADDR_PROFILE_ACCELERATION;
+    emu_ct_put(bytes, 0, BALBOT_DXL_KNEE_PROFILE_ACCELERATION, 4);
+    emu_ct_put(bytes, 4, BALBOT_DXL_KNEE_PROFILE_VELOCITY, 4);
+    *n = 8;
+  }
+}
+
+uint8_t hal_motors_setup(int *motor) {
+  emu_world_t *w = &emu_w;
+  for (int i = 0; i < HAL_NUM_MOTORS; i++) {
+    *motor = i;
+    const uint8_t *t = w->servo[i].ct;
+    if (!setup_tx(i, 0) || !setup_rx(i, 3)) return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER; /* Ping */
+    if (emu_ct_get(t, XM430_ADDR_MODEL_NUMBER, 2) != XM430_DEFAULT_MODEL_NUMBER)
+      return BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL;
+    if (t[XM430_ADDR_FIRMWARE_VERSION] < HAL_XM430_MIN_FIRMWARE)
+      return BALBOT_PROTO_SERVO_SETUP_OLD_FIRMWARE;
+    if (!setup_write(i, XM430_ADDR_TORQUE_ENABLE, 0, 1) || !setup_read(i, 2)) /* 10..11 */
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    const uint8_t mode = i < 2 ? XM430_OPERATING_MODE_VELOCITY : XM430_OPERATING_MODE_POSITION;
+    if (t[XM430_ADDR_OPERATING_MODE] != mode &&
+        (!setup_write(i, XM430_ADDR_OPERATING_MODE, mode, 1) || !setup_read(i, 1) ||
+         t[XM430_ADDR_OPERATING_MODE] != mode))
+      return BALBOT_PROTO_SERVO_SETUP_WRONG_MODE;
+    if (t[XM430_ADDR_DRIVE_MODE] != 0u) return BALBOT_PROTO_SERVO_SETUP_WRONG_DRIVE_MODE;
+    if (!setup_read(i, 12)) return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER; /* 44..55 */
+    const int32_t vlim = emu_ct_get_s32(&w->servo[i], XM430_ADDR_VELOCITY_LIMIT);
+    if (vlim < (i < 2 ? BALBOT_WHEEL_GOAL_LIMIT : BALBOT_DXL_KNEE_PROFILE_VELOCITY))
+      return BALBOT_PROTO_SERVO_SETUP_VELOCITY_LIMIT_LOW;
+    if (i >= 2 && (emu_ct_get_s32(&w->servo[i], XM430_ADDR_MIN_POSITION_LIMIT) > BALBOT_KNEE_GOAL_MIN ||
+                   emu_ct_get_s32(&w->servo[i], XM430_ADDR_MAX_POSITION_LIMIT) < BALBOT_KNEE_GOAL_MAX))
+      return BALBOT_PROTO_SERVO_SETUP_POSITION_LIMITS;
+    uint16_t addr;
+    uint8_t want[8];
+    int n;
+    setup_ram(i, &addr, want, &n);
+    if (!setup_write(i, addr, emu_ct_get(want, 0, 4), n < 4 ? n : 4) ||
+        (n > 4 && !setup_write(i, (uint16_t)(addr + 4), emu_ct_get(want, 4, 4), 4)) ||
+        !setup_read(i, (uint32_t)n))
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (memcmp(t + addr, want, (size_t)n) != 0) return BALBOT_PROTO_SERVO_SETUP_NOT_VERIFIED;
+  }
+  *motor = -1;
+  return BALBOT_PROTO_SERVO_SETUP_OK;
+}
+
+/* Sync Read of the set-up RAM items of a pair; a silent servo ends it after the timeout. */
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  emu_world_t *w = &emu_w;
+  *lost = 0;
+  const int first = knees ? 2 : 0;
+  uint16_t addr;
+  uint8_t want[8];
+  int n;
+  setup_ram(first, &addr, want, &n);
+  const bool heard = instruction(DXL_FRAME + 4 + 2);
+  const uint64_t request_us = w->now_us;
+  for (int i = first; i < first + 2; i++) {
+    const bool same = memcmp(w->servo[i].ct + addr, want, (size_t)n) == 0;
+    if (!status_packet(i, heard, request_us, (uint32_t)n)) return false;
+    if (!same) *lost |= (uint8_t)(1u << i);
+  }
+  return true;
 }

@@ -128,6 +128,7 @@ void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t 
 bool emu_servo_hears(int role); /* answers the firmware's packets */
 void emu_servos_heard(void);    /* every servo that hears gets a packet now (broadcast) */
 void emu_servo_bus_watchdog(int role, uint64_t t_us); /* trips it after its timeout */
+void emu_servo_reboot(int role); /* RAM area back to its defaults, EEPROM kept */
 int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
 void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
 /* emu_usb.c */

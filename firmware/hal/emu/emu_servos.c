@@ -41,6 +41,13 @@ void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t 
   CT_DEFAULT(MAX_POSITION_LIMIT);
   CT_DEFAULT(MIN_POSITION_LIMIT);
   CT_DEFAULT(STATUS_RETURN_LEVEL);
+  /* RAM items set-up writes (the defaults a power-up or Reboot brings back) */
+  CT_DEFAULT(VELOCITY_I_GAIN);
+  CT_DEFAULT(VELOCITY_P_GAIN);
+  CT_DEFAULT(PROFILE_ACCELERATION);
+  CT_DEFAULT(PROFILE_VELOCITY);
+  CT_DEFAULT(BUS_WATCHDOG);
+  CT_DEFAULT(TORQUE_ENABLE);
   CT_PUT(PRESENT_TEMPERATURE, 32);
 #undef CT_DEFAULT
 #undef CT_PUT
@@ -88,4 +95,21 @@ bool emu_servo_hears(int role) {
   const emu_servo_t *s = &emu_w.servo[role];
   return s->present && s->ct[XM430_ADDR_ID] == emu_w.cfg.dxl_id[role] &&
          s->ct[XM430_ADDR_BAUD_RATE] == baud_index(emu_w.cfg.dxl_baud);
+}
+
+/* XM430 e-manual, Control Table: a power-up (a brownout) or a Reboot instruction brings the
+ * RAM area (64 and above) back to its initial values: torque off, Velocity P/I 100/1920,
+ * profiles 0, Bus Watchdog 0, Hardware Error Status cleared; the EEPROM area (below 64)
+ * keeps what was written. (The servo's boot time is not modelled: it answers at once.) */
+void emu_servo_reboot(int role) {
+  emu_world_t *w = &emu_w;
+  if (role < 0 || role >= EMU_NUM_SERVOS) return;
+  emu_servo_t *s = &w->servo[role];
+  uint8_t eeprom[XM430_EEPROM_END];
+  memcpy(eeprom, s->ct, sizeof eeprom);
+  const bool present = s->present;
+  emu_servo_reset(s, w->cfg.dxl_id[role], role < 2, &w->cfg);
+  memcpy(s->ct, eeprom, sizeof eeprom);
+  s->present = present;
+  w->stats.servo_reboots++;
 }

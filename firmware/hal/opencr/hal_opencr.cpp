@@ -39,6 +39,7 @@
 #include <string.h>
 
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "balbot_xm430.h"
 #include "hal.h"
 #include "hal_opencr.h"
@@ -138,13 +139,9 @@ void balbot_opencr_setup(void) {
     packet->write1ByteTxRx(port, IDS[i], ADDR_TORQUE_ENABLE, 0, &err);
     set_eeprom1(IDS[i], ADDR_RETURN_DELAY, BALBOT_DXL_RETURN_DELAY);
     set_eeprom1(IDS[i], ADDR_OPERATING_MODE, i < 2 ? MODE_VELOCITY : MODE_POSITION);
-    if (i < 2) { /* the wheels' velocity PI (RAM: back to defaults at every servo power-up) */
-      packet->write2ByteTxRx(port, IDS[i], ADDR_VELOCITY_P_GAIN, BALBOT_DXL_VELOCITY_P_GAIN,
-                             &err);
-      packet->write2ByteTxRx(port, IDS[i], ADDR_VELOCITY_I_GAIN, BALBOT_DXL_VELOCITY_I_GAIN,
-                             &err);
-    }
   }
+  /* the checks and the RAM items (the wheels' gains, the knees' profiles): hal_motors_setup,
+   * which balbot_init runs (and the core again after a servo rebooted) */
 }
 
 void balbot_opencr_update(void) {
@@ -266,6 +263,81 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
     param[2 * i + 1] = (i < 2 ? wheels_on : knees_on) ? 1 : 0;
   }
   return packet->syncWriteTxOnly(port, ADDR_TORQUE_ENABLE, 1, param, sizeof param) == COMM_SUCCESS;
+}
+
+/* What set-up writes into RAM, as the contiguous bytes at addr: the wheels' Velocity I, P
+ * gains (76, 78), the knees' Profile Acceleration, Velocity (108, 112). */
+static int setup_ram(int i, uint16_t *addr, uint8_t *bytes) {
+  if (i < 2) {
+    *addr = XM430_ADDR_VELOCITY_I_GAIN;
+    bytes[0] = (uint8_t)BALBOT_DXL_VELOCITY_I_GAIN;
+    bytes[1] = (uint8_t)(BALBOT_DXL_VELOCITY_I_GAIN >> 8);
+    bytes[2] = (uint8_t)BALBOT_DXL_VELOCITY_P_GAIN;
+    bytes[3] = (uint8_t)(BALBOT_DXL_VELOCITY_P_GAIN >> 8);
+    return 4;
+  }
+  *addr = XM430_ADDR_PROFILE_ACCELERATION;
+  put32(bytes, BALBOT_DXL_KNEE_PROFILE_ACCELERATION);
+  put32(bytes + 4, BALBOT_DXL_KNEE_PROFILE_VELOCITY);
+  return 8;
+}
+
+uint8_t hal_motors_setup(int *motor) {
+  *motor = 0;
+  if (!bus_ok) return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+    *motor = i;
+    const uint8_t id = IDS[i];
+    uint16_t model = 0;
+    uint8_t err = 0, fw = 0, modes[2] = {0, 0}, lim[12], have[8];
+    if (packet->ping(port, id, &model, &err) != COMM_SUCCESS ||
+        packet->read1ByteTxRx(port, id, XM430_ADDR_FIRMWARE_VERSION, &fw, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (model != XM430_DEFAULT_MODEL_NUMBER) return BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL;
+    if (fw < HAL_XM430_MIN_FIRMWARE) return BALBOT_PROTO_SERVO_SETUP_OLD_FIRMWARE;
+    const uint8_t mode = i < 2 ? MODE_VELOCITY : MODE_POSITION;
+    if (packet->write1ByteTxRx(port, id, ADDR_TORQUE_ENABLE, 0, &err) != COMM_SUCCESS ||
+        !set_eeprom1(id, ADDR_OPERATING_MODE, mode) ||
+        packet->readTxRx(port, id, XM430_ADDR_DRIVE_MODE, 2, modes, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (modes[1] != mode) return BALBOT_PROTO_SERVO_SETUP_WRONG_MODE;
+    if (modes[0] != 0u) return BALBOT_PROTO_SERVO_SETUP_WRONG_DRIVE_MODE;
+    /* Velocity Limit (44), Max (48) and Min (52) Position Limit */
+    if (packet->readTxRx(port, id, XM430_ADDR_VELOCITY_LIMIT, sizeof lim, lim, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (get32(lim) < (i < 2 ? BALBOT_WHEEL_GOAL_LIMIT : BALBOT_DXL_KNEE_PROFILE_VELOCITY))
+      return BALBOT_PROTO_SERVO_SETUP_VELOCITY_LIMIT_LOW;
+    if (i >= 2 && (get32(lim + 8) > BALBOT_KNEE_GOAL_MIN || get32(lim + 4) < BALBOT_KNEE_GOAL_MAX))
+      return BALBOT_PROTO_SERVO_SETUP_POSITION_LIMITS;
+    uint16_t addr = 0;
+    uint8_t want[8];
+    const int n = setup_ram(i, &addr, want);
+    if (packet->writeTxRx(port, id, addr, (uint16_t)n, want, &err) != COMM_SUCCESS ||
+        packet->readTxRx(port, id, addr, (uint16_t)n, have, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (memcmp(have, want, (size_t)n) != 0) return BALBOT_PROTO_SERVO_SETUP_NOT_VERIFIED;
+  }
+  *motor = -1;
+  return BALBOT_PROTO_SERVO_SETUP_OK;
+}
+
+/* A Sync Read of the set-up RAM items of a pair: a servo that rebooted has the defaults. */
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  *lost = 0;
+  if (!bus_ok) return false;
+  const int first = knees ? HAL_KNEE_L : HAL_WHEEL_L;
+  uint16_t addr = 0;
+  uint8_t want[8];
+  const int n = setup_ram(first, &addr, want);
+  uint8_t ids[2] = {IDS[first], IDS[first + 1]};
+  if (packet->syncReadTx(port, addr, (uint16_t)n, ids, 2) != COMM_SUCCESS) return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS);
+  for (int i = first; i < first + 2; ++i) {
+    uint8_t have[8], err = 0;
+    if (packet->readRx(port, IDS[i], (uint16_t)n, have, &err) != COMM_SUCCESS) return false;
+    if (memcmp(have, want, (size_t)n) != 0) *lost = (uint8_t)(*lost | (1u << i));
+  }
+  return true;
 }
 
 size_t hal_serial_read(uint8_t *buf, size_t max) {

@@ -101,6 +101,19 @@ bool hal_motors_bus_watchdog(uint8_t units_20ms) {
   return true;
 }
 
+uint8_t hal_motors_setup(int *motor) {
+  fake.setup_calls++;
+  *motor = fake.setup_result ? fake.setup_motor : -1;
+  if (fake.setup_result == 0) fake.setup_lost = 0; /* set-up re-wrote them */
+  return fake.setup_result;
+}
+
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  fake.setup_reads++;
+  *lost = (uint8_t)(fake.setup_lost & (knees ? 0x0Cu : 0x03u));
+  return true;
+}
+
 bool hal_motors_torque_read(bool knees, uint8_t *on) {
   fake.torque_reads++;
   if (fake.torque_read_fails > 0) {

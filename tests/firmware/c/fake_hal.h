@@ -28,6 +28,10 @@ typedef struct {
   uint32_t bus_watchdog_writes;
   uint32_t torque_reads;       /* hal_motors_torque_read calls */
   unsigned torque_read_fails;  /* the next N of them get no answer (a lost status packet) */
+  uint8_t setup_result;        /* what hal_motors_setup returns (0: ok) ... */
+  int setup_motor;             /* ... about this servo */
+  uint32_t setup_calls, setup_reads;
+  uint8_t setup_lost;          /* servos whose set-up RAM items read back as the defaults */
 } fake_hal_t;
 
 extern fake_hal_t fake;

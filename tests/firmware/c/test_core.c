@@ -380,6 +380,55 @@ static void torque_is_read_back_after_arming_and_again_after_no_answer(void) {
         (unsigned)(fake.now_us - t_fail));
 }
 
+/* Issue 22: a knee that sagged while limp is not snapped back on arming: the period that
+ * switches the knees' torque on sends their present position as the goal (the Profile
+ * Velocity set at set-up then limits the way to the law's goal). */
+static void arming_starts_the_knee_goal_from_the_present_position(void) {
+  boot();
+  fake.motors.present_position[HAL_KNEE_L] = 1700; /* sagged, both inside knee_min..max */
+  fake.motors.present_position[HAL_KNEE_R] = 2600;
+  run_for(2 * PERIOD);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused (faults 0x%x)",
+        (unsigned)st->faults);
+  while (!fake.knees_on) run_for(1000u);
+  CHECK(fake.knee_goal[0] == 1700 && fake.knee_goal[1] == 2600, "first knee goals %d %d",
+        (int)fake.knee_goal[0], (int)fake.knee_goal[1]);
+}
+
+/* Issue 22: a servo that rebooted (its set-up RAM items read back as the defaults) stops
+ * the robot with servo_setup and is set up again in idle before arming is allowed. */
+static void a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again(void) {
+  boot();
+  CHECK(fake.setup_calls == 1u, "%u set-ups at boot", (unsigned)fake.setup_calls);
+  arm(BALBOT_MODE_BALANCE);
+  fake.setup_lost = 0x01u; /* the left wheel rebooted: torque off, factory gains */
+  fake.wheels_on = false;
+  run_for(10 * PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_SERVO_SETUP, "no servo_setup fault");
+  CHECK(!fake.wheels_on && fake.torque_calls > 0u, "wheels on after a reboot");
+  CHECK(balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_REBOOTED &&
+            balbot_servo_setup()->id == BALBOT_DXL_ID_WHEEL_L,
+        "state %u id %u", (unsigned)balbot_servo_setup()->state,
+        (unsigned)balbot_servo_setup()->id);
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "re-armed on factory gains");
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(600000);
+  CHECK(fake.setup_calls >= 2u && balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_OK &&
+            balbot_servo_setup()->reboots == 1u,
+        "%u set-ups, state %u", (unsigned)fake.setup_calls, (unsigned)balbot_servo_setup()->state);
+  CHECK(!(st->faults & BALBOT_FAULT_SERVO_SETUP), "servo_setup still set");
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused after the new set-up");
+  /* a set-up that fails (another model on a knee's ID) refuses arming */
+  fake_reset();
+  fake.setup_result = BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL;
+  fake.setup_motor = HAL_KNEE_L;
+  balbot_init();
+  run_for(300000);
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "armed with a wrong servo");
+  CHECK(balbot_servo_setup()->id == BALBOT_DXL_ID_KNEE_L, "id %u",
+        (unsigned)balbot_servo_setup()->id);
+}
+
 static void idle_keeps_every_servo_limp(void) {
   boot();
   run_for(100000);
@@ -954,6 +1003,8 @@ static const test_t TESTS[] = {
     T(the_loop_runs_at_the_control_rate),
     T(the_watchdogs_are_started_refreshed_and_set_on_arming),
     T(torque_is_read_back_after_arming_and_again_after_no_answer),
+    T(arming_starts_the_knee_goal_from_the_present_position),
+    T(a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again),
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),

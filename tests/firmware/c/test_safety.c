@@ -24,6 +24,7 @@ static balbot_arm_inputs_t good(void) {
   balbot_arm_inputs_t in;
   memset(&in, 0, sizeof in);
   in.have_ticks = true;
+  in.servos_set_up = true;
   in.rearm_tilt = 10.0f * DEG;
   in.att_settle = 1.0f;
   in.att_settle_s = 0.25f;
@@ -43,7 +44,7 @@ static void a_fresh_module_has_no_latch_and_arms_a_healthy_robot(void) {
   CHECK(faults == 0);
 }
 
-static void refusals_come_in_the_order_imu_servo_data_upright_settled(void) {
+static void refusals_come_in_the_order_imu_servo_setup_data_upright_settled(void) {
   balbot_safety_t s;
   balbot_safety_init(&s);
   uint32_t faults = BALBOT_FAULT_MOTOR_MISSING;
@@ -58,6 +59,9 @@ static void refusals_come_in_the_order_imu_servo_data_upright_settled(void) {
   faults = BALBOT_FAULT_MOTOR_ERROR;
   CHECK(balbot_safety_arm(&s, &in, &faults) == BALBOT_PROTO_MODE_REFUSAL_SERVO_FAULT);
   faults = 0;
+  in.servos_set_up = false; /* issue 22: a servo failed its set-up check or rebooted */
+  CHECK(balbot_safety_arm(&s, &in, &faults) == BALBOT_PROTO_MODE_REFUSAL_SERVO_SETUP);
+  in.servos_set_up = true;
   CHECK(balbot_safety_arm(&s, &in, &faults) == BALBOT_PROTO_MODE_REFUSAL_NO_SENSOR_DATA_YET);
   in.have_ticks = true;
   CHECK(balbot_safety_arm(&s, &in, &faults) == BALBOT_PROTO_MODE_REFUSAL_NOT_UPRIGHT);
@@ -244,7 +248,7 @@ typedef struct {
 #define T(f) {#f, f}
 static const test_t tests[] = {
     T(a_fresh_module_has_no_latch_and_arms_a_healthy_robot),
-    T(refusals_come_in_the_order_imu_servo_data_upright_settled),
+    T(refusals_come_in_the_order_imu_servo_setup_data_upright_settled),
     T(each_tilt_estimate_alone_refuses_beyond_rearm_tilt),
     T(settled_means_within_half_a_period_of_att_settle_s),
     T(arming_clears_the_latches_and_only_the_tilt_and_imu_bits),

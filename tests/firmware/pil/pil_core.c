@@ -43,6 +43,15 @@ float hal_battery_voltage(void) { return 12.0f; }
 void hal_watchdog_start(uint32_t timeout_ms) { (void)timeout_ms; }
 void hal_watchdog_refresh(void) {}
 bool hal_motors_bus_watchdog(uint8_t units) { return units > 0u; }
+uint8_t hal_motors_setup(int *motor) {
+  *motor = -1;
+  return 0u; /* ok */
+}
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  (void)knees;
+  *lost = 0u;
+  return true;
+}
 bool hal_motors_torque_read(bool knees, uint8_t *on) {
   *on = knees ? 0x0Cu : 0x03u;
   return true;
