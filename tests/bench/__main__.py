@@ -15,7 +15,12 @@ import traceback
 from pathlib import Path
 
 # figure -> the only value it may have; anything else (or a missing figure) fails make bench.
-GATES: dict[str, object] = {"fuzz_crashes": 0}
+GATES: dict[str, object] = {"fuzz_crashes": 0,
+                            # issue 22: every fault run kept balancing or stopped safely
+                            "fault_safe_rate": 1.0, "fault_runaway_runs": 0}
+# the module that reports each gate's figure (missing only counts when it ran)
+GATE_MODULES = {"fuzz_crashes": "bench_emulator", "fault_safe_rate": "bench_faults",
+                "fault_runaway_runs": "bench_faults"}
 
 
 def gate_failures(figures: dict[str, object], ran: list[str]) -> list[str]:
@@ -23,7 +28,7 @@ def gate_failures(figures: dict[str, object], ran: list[str]) -> list[str]:
     out = []
     for key, want in GATES.items():
         if key not in figures:
-            if "bench_emulator" in ran:  # the module that reports fuzz_crashes
+            if GATE_MODULES[key] in ran:
                 out.append(f"{key} missing (want {want})")
         elif figures[key] != want:
             out.append(f"{key} = {figures[key]} (want {want})")
