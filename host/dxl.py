@@ -210,6 +210,12 @@ class DxlPort:
         result, error = self._pk.writeTxRx(self._port, dxl_id, addr, length, data)
         self._check(dxl_id, result, error, f"write {value} at address {addr}")
 
+    def reboot(self, dxl_id: int) -> None:
+        """A Reboot instruction (Protocol 2.0, 0x08): the servo answers, then restarts (RAM
+        items back at their defaults, a latched Hardware Error Status cleared)."""
+        result, error = self._pk.reboot(self._port, dxl_id)
+        self._check(dxl_id, result, error, "reboot")
+
     def _check(self, dxl_id: int, result: int, error: int, what: str) -> None:
         if result != COMM_SUCCESS:
             raise NoAnswerError(
@@ -327,6 +333,16 @@ def set_id(dxl: DxlPort, old: int, new: int) -> None:
     dxl.write(old, ADDR_ID, 1, new)
     if dxl.ping(new) is None or dxl.ping(old) is not None:
         raise ServoError(f"servo {old} acknowledged ID {new} but does not answer as {new}")
+
+
+def reboot(dxl: DxlPort, dxl_id: int) -> list[str]:
+    """Reboot servo ``dxl_id`` (the only way to clear a latched hardware error short of a
+    power cycle); returns the hardware errors it had. The firmware finds the reboot and sets
+    the servo up again (its gains, profiles) before the robot may arm."""
+    _require(dxl, dxl_id)
+    errors = info(dxl, dxl_id).hardware_errors
+    dxl.reboot(dxl_id)
+    return errors
 
 
 def set_baud(dxl: DxlPort, dxl_id: int, baud: int) -> None:

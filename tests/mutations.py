@@ -257,6 +257,14 @@ MUTATIONS: list[Mutation] = [
              ("tests/hil/test_emulator_servo_setup.py::"
               "test_boot_sets_every_servo_up_and_verifies_it",),
              "issue 22: knee Profile Acceleration left unlimited"),
+    Mutation("servo-error-never-rebooted", "firmware/core/balbot.c",
+             "    servo_error_reboot(now);\n",
+             "",
+             ("tests/firmware/test_core.py::test_core["
+              "idle_reboots_a_servo_in_hardware_error_and_sets_it_up_again]",
+              "tests/hil/test_emulator_servo_setup.py::"
+              "test_an_overload_shutdown_is_cleared_by_an_automatic_reboot_in_idle"),
+             "issue 22: an overload alert latched the motor fault until a power cycle"),
     Mutation("iwdg-never-started", "firmware/core/balbot.c",
              "  hal_watchdog_start(IWDG_TIMEOUT_MS);\n",
              "",

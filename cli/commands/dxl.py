@@ -1,4 +1,4 @@
-"""`balbot dxl scan|info|set-id|set-baud|setup`: the robot's Dynamixel servos, through a USB
+"""`balbot dxl scan|info|set-id|set-baud|reboot|setup`: the robot's Dynamixel servos, through a USB
 adapter or the OpenCR's USB-to-Dynamixel bridge (or the emulator's DXL pty)."""
 
 from __future__ import annotations
@@ -73,6 +73,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     a.add_argument("--id", type=_id, required=True, help="servo ID")
     a.add_argument("new_baud", type=_baud, metavar="NEW_BAUD")
 
+    a = action("reboot", "reboot a servo: clears a latched hardware error (overload, ...)")
+    a.add_argument("--baud", type=_baud, help="default: the robot's dxl_baud")
+    a.add_argument("--id", type=_id, required=True, help="servo ID")
+
     a = action("setup", "set IDs, modes, return delay and baud as robot.toml says")
     a.add_argument("--baud", type=_baud, action="append",
                    help="where to look for the servos (repeatable; default: all common)")
@@ -99,6 +103,10 @@ def run(args: argparse.Namespace) -> int:
         elif args.dxl_command == "set-id":
             dxl.set_id(port, args.id, args.new_id)
             print(f"servo {args.id} is now ID {args.new_id} ({baud} bit/s)")
+        elif args.dxl_command == "reboot":
+            errors = dxl.reboot(port, args.id)
+            print(f"servo {args.id} rebooted"
+                  + (f" (it had: {', '.join(errors)})" if errors else ""))
         elif args.dxl_command == "set-baud":
             dxl.set_baud(port, args.id, args.new_baud)
             print(f"servo {args.id} now talks at {args.new_baud} bit/s")

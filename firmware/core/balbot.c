@@ -43,6 +43,7 @@
 #define IWDG_TIMEOUT_MS 2000u
 #define SETUP_RETRY_US 500000u   /* idle with a servo not set up: set-up tried again this often */
 #define SETUP_CHECK_STEPS 8u     /* idle: one pair's set-up RAM items read back this often */
+#define REBOOT_RETRY_US 1000000u /* idle: a servo's latched hardware error, Reboot this often */
 
 typedef struct {
   uint64_t t_us; /* robot time the point refers to */
@@ -84,6 +85,7 @@ static struct {
   uint64_t setup_retry_us;     /* idle: the next set-up attempt */
   unsigned setup_check;        /* idle steps since the last set-up read-back */
   bool setup_check_knees;      /* the pair it is of */
+  uint64_t reboot_retry_us;    /* idle: the next automatic Reboot of a servo in error */
 } g;
 
 static const uint8_t DXL_ID[HAL_NUM_MOTORS] = {BALBOT_DXL_ID_WHEEL_L, BALBOT_DXL_ID_WHEEL_R,
@@ -152,6 +154,25 @@ static void servo_setup_check(void) {
   g.setup_check = 0;
   g.setup_check_knees = !g.setup_check_knees;
   if (lost) servo_rebooted(lost);
+}
+
+/* Idle with a servo reporting a hardware error (an overload shutdown latches it and keeps
+ * its torque off until a Reboot): send it a Reboot, then set it up again (its RAM items
+ * are back at their defaults). Only in idle: the robot is stopped and limp. */
+static void servo_error_reboot(uint64_t now) {
+  if (g.st.mode != BALBOT_MODE_IDLE || now < g.reboot_retry_us) return;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+    if (!((g.motors.ok_mask >> i) & 1u) || g.motors.hw_error[i] == 0u) continue;
+    g.reboot_retry_us = now + REBOOT_RETRY_US;
+    if (!hal_motors_reboot(i)) return;
+    g.motors.hw_error[i] = 0;
+    g.setup.state = BALBOT_PROTO_SERVO_SETUP_REBOOTED;
+    g.setup.id = DXL_ID[i];
+    set_fault(BALBOT_FAULT_SERVO_SETUP, true);
+    g.setup_retry_us = 0; /* set up again at the next poll */
+    g.bus_dog_stale = true;
+    return;
+  }
 }
 
 void balbot_init(void) {
@@ -526,6 +547,7 @@ static void control_step(uint64_t now) {
     /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
      * the problem. */
     wheels_off(now, balbot_safety_knees_hold(st->mode, motors_ok));
+    servo_error_reboot(now);
     g.have_ticks = false;
     return;
   }

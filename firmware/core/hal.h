@@ -79,6 +79,11 @@ uint8_t hal_motors_setup(int *motor);
  * what set-up wrote (the servo rebooted: a brownout, a Reboot). false: no answer. */
 bool hal_motors_setup_read(bool knees, uint8_t *lost);
 
+/* A Reboot instruction (Protocol 2.0, 0x08) to one servo, with its status packet: the
+ * only way to clear a latched Hardware Error Status (an overload shutdown) short of a power
+ * cycle. Its RAM items come back at their defaults: hal_motors_setup again after it. */
+bool hal_motors_reboot(int motor);
+
 /* Host serial link (USB CDC on the OpenCR). Neither call ever blocks.
  * hal_serial_write is all or nothing, like the OpenCR core's CDC_Itf_Write: it returns len
  * when the whole buffer fitted the TX ring, 0 when it did not fit or no host has the port

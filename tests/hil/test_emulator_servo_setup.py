@@ -174,3 +174,23 @@ def test_balbot_info_names_the_wrong_servo(emu_lib: Path, capsys) -> None:
         code = main(["mode", "balance", "--port", emu.port])
         out, err = capsys.readouterr()
         assert code != 0 and "servo set-up" in out + err
+
+
+def test_an_overload_shutdown_is_cleared_by_an_automatic_reboot_in_idle(emu_lib: Path) -> None:
+    """Hardware Error Status latches (torque off) until a Reboot instruction (e-manual);
+    in idle the firmware sends one, sets the servo up again, and the robot may re-arm."""
+    w = _world(emu_lib)
+    assert _mode(w, P.Mode.BALANCE).NAME == "ack"
+    w.run_until(w.t_us + 500_000)
+    w.fault(parse_fault("servo-stall:id=1", ROBOT), now=True)
+    w.run_until(w.t_us + 300_000)
+    assert _hello(w).faults & P.Fault.MOTOR_ERROR
+    assert w.servo_peek(WHEEL_L, xm430.Addr.HARDWARE_ERROR_STATUS, 1)[0] != 0
+    assert _mode(w, P.Mode.BALANCE).NAME == "nack"          # latched: no re-arming
+    assert _mode(w, P.Mode.IDLE).NAME == "ack"
+    w.run_until(w.t_us + 300_000)
+    assert w.servo_peek(WHEEL_L, xm430.Addr.HARDWARE_ERROR_STATUS, 1)[0] == 0
+    hello = _hello(w)
+    assert (hello.servo_setup, hello.servo_reboots) == (P.ServoSetup.OK, 1)
+    assert not hello.faults & (P.Fault.MOTOR_ERROR | P.Fault.SERVO_SETUP)
+    _set_up_as_robot_toml(w)

@@ -201,3 +201,14 @@ def test_no_answer_is_a_no_answer_error(bench_of) -> None:
     b = bench_of(Servo(1))
     with dxl.DxlPort(b.path, 57_600) as port, pytest.raises(NoAnswerError):
         dxl.info(port, 9)
+
+
+def test_reboot_clears_a_latched_hardware_error(bench_of) -> None:
+    """XM430 e-manual: a Hardware Error Status alert (here overload, bit 5, in Shutdown's
+    default 52) keeps the torque off until a Reboot instruction (or a power cycle)."""
+    b = bench_of(Servo(1))
+    b.servo(1).hardware_error = 0x20
+    assert not b.servo(1).torque_enabled
+    code, out, err = b.run("dxl", "reboot", "--baud", "57600", "--id", "1")
+    assert code == 0 and "servo 1 rebooted" in out and "overload" in out, (out, err)
+    assert b.servo(1).hardware_error == 0 and b.servo(1).reboots == 1

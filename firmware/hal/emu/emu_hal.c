@@ -393,3 +393,12 @@ bool hal_motors_setup_read(bool knees, uint8_t *lost) {
   }
   return true;
 }
+
+/* Reboot instruction (no parameters) with its status packet; the servo reboots after
+ * sending it (XM430 e-manual: Reboot). */
+bool hal_motors_reboot(int motor) {
+  if (motor < 0 || motor >= HAL_NUM_MOTORS || !setup_tx(motor, 0)) return false;
+  const bool ok = setup_rx(motor, 0);
+  emu_servo_reboot(motor);
+  return ok;
+}

@@ -111,5 +111,7 @@ void emu_servo_reboot(int role) {
   emu_servo_reset(s, w->cfg.dxl_id[role], role < 2, &w->cfg);
   memcpy(s->ct, eeprom, sizeof eeprom);
   s->present = present;
+  /* the goal position starts at the present one (as hil/dxl_servo.py's reboot) */
+  emu_ct_set_s32(s, XM430_ADDR_GOAL_POSITION, emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION));
   w->stats.servo_reboots++;
 }

@@ -321,6 +321,12 @@ uint8_t hal_motors_setup(int *motor) {
   return BALBOT_PROTO_SERVO_SETUP_OK;
 }
 
+bool hal_motors_reboot(int motor) {
+  if (!bus_ok || motor < 0 || motor >= HAL_NUM_MOTORS) return false;
+  uint8_t err = 0;
+  return packet->reboot(port, IDS[motor], &err) == COMM_SUCCESS;
+}
+
 /* A Sync Read of the set-up RAM items of a pair: a servo that rebooted has the defaults. */
 bool hal_motors_setup_read(bool knees, uint8_t *lost) {
   *lost = 0;

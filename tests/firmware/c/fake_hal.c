@@ -108,6 +108,14 @@ uint8_t hal_motors_setup(int *motor) {
   return fake.setup_result;
 }
 
+bool hal_motors_reboot(int motor) {
+  fake.reboots++;
+  fake.motors.hw_error[motor] = 0; /* a Reboot clears the latched Hardware Error Status */
+  fake.setup_lost |= (uint8_t)(1u << motor);
+  fake.wheels_on = fake.knees_on = false;
+  return true;
+}
+
 bool hal_motors_setup_read(bool knees, uint8_t *lost) {
   fake.setup_reads++;
   *lost = (uint8_t)(fake.setup_lost & (knees ? 0x0Cu : 0x03u));

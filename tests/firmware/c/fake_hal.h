@@ -30,7 +30,7 @@ typedef struct {
   unsigned torque_read_fails;  /* the next N of them get no answer (a lost status packet) */
   uint8_t setup_result;        /* what hal_motors_setup returns (0: ok) ... */
   int setup_motor;             /* ... about this servo */
-  uint32_t setup_calls, setup_reads;
+  uint32_t setup_calls, setup_reads, reboots;
   uint8_t setup_lost;          /* servos whose set-up RAM items read back as the defaults */
 } fake_hal_t;
 

@@ -89,6 +89,43 @@ class ModelPacket : public dynamixel::PacketHandler {
                      uint8_t *error) {
     return write_item(id, address, 2, data, error);
   }
+  int ping(dynamixel::PortHandler *, uint8_t id, uint16_t *model_number, uint8_t *error) {
+    model_servo *s = model.power_on ? model_find(id) : 0;
+    if (!s) return -3001;
+    touch(s);
+    *model_number = (uint16_t)model_get(s, 0, 2);
+    if (error) *error = 0;
+    return COMM_SUCCESS;
+  }
+  int reboot(dynamixel::PortHandler *, uint8_t id, uint8_t *error) {
+    model_servo *s = model.power_on ? model_find(id) : 0;
+    if (!s) return -3001;
+    memset(s->ct + TORQUE, 0, sizeof s->ct - TORQUE); /* RAM back to its defaults */
+    model_set(s, 76, 2, 1920);
+    model_set(s, 78, 2, 100);
+    if (error) *error = 0;
+    return COMM_SUCCESS;
+  }
+  int readTxRx(dynamixel::PortHandler *, uint8_t id, uint16_t address, uint16_t length,
+               uint8_t *data, uint8_t *error) {
+    model_servo *s = model.power_on ? model_find(id) : 0;
+    if (!s) return -3001;
+    touch(s);
+    memcpy(data, s->ct + address, length);
+    if (error) *error = 0;
+    return COMM_SUCCESS;
+  }
+  int writeTxRx(dynamixel::PortHandler *, uint8_t id, uint16_t address, uint16_t length,
+                uint8_t *data, uint8_t *error) {
+    for (uint16_t k = 0; k < length; k += 4u) {
+      const int n = length - k < 4 ? length - k : 4;
+      uint32_t v = 0;
+      for (int i = 0; i < n; ++i) v |= (uint32_t)data[k + i] << (8 * i);
+      const int r = write_item(id, (uint16_t)(address + k), n, v, error);
+      if (r != COMM_SUCCESS) return r;
+    }
+    return COMM_SUCCESS;
+  }
   int syncReadTx(dynamixel::PortHandler *, uint16_t start_address, uint16_t data_length,
                  uint8_t *, uint16_t) {
     if (!model.power_on) return -1001; /* COMM_PORT_BUSY stands for "nothing sent" */
@@ -132,6 +169,10 @@ void model_reset(const uint8_t ids[4]) {
     s->ct[11] = 3;                 /* Operating Mode factory default: position */
     model_set(s, 76, 2, 1920);     /* Velocity I Gain default */
     model_set(s, 78, 2, 100);      /* Velocity P Gain default */
+    model_set(s, 0, 2, 1020);      /* Model Number: XM430-W350 */
+    s->ct[6] = 48;                 /* Firmware Version */
+    model_set(s, 44, 4, 350);      /* Velocity Limit default */
+    model_set(s, 48, 4, 4095);     /* Max Position Limit default */
     s->ct[TORQUE] = 1;             /* left on by the previous program */
   }
 }

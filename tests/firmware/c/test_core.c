@@ -429,6 +429,27 @@ static void a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again(void) {
         (unsigned)balbot_servo_setup()->id);
 }
 
+/* Issue 22: a latched hardware error (overload shutdown) is cleared in idle by a Reboot
+ * of that servo, which is then set up again; never while a mode is active. */
+static void idle_reboots_a_servo_in_hardware_error_and_sets_it_up_again(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.motors.hw_error[HAL_WHEEL_R] = 0x20u; /* Hardware Error Status: overload */
+  run_for(1200000);
+  CHECK(fake.reboots == 0u, "rebooted while in mode balance");
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_ERROR, "no motor_error");
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(1200000);
+  CHECK(fake.reboots == 1u, "%u reboots in idle", (unsigned)fake.reboots);
+  CHECK(balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_OK &&
+            balbot_servo_setup()->reboots == 1u && fake.setup_calls == 2u,
+        "state %u, %u set-ups", (unsigned)balbot_servo_setup()->state,
+        (unsigned)fake.setup_calls);
+  CHECK(!(st->faults & (BALBOT_FAULT_MOTOR_ERROR | BALBOT_FAULT_SERVO_SETUP)), "faults 0x%x",
+        (unsigned)st->faults);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused after the reboot");
+}
+
 static void idle_keeps_every_servo_limp(void) {
   boot();
   run_for(100000);
@@ -1005,6 +1026,7 @@ static const test_t TESTS[] = {
     T(torque_is_read_back_after_arming_and_again_after_no_answer),
     T(arming_starts_the_knee_goal_from_the_present_position),
     T(a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again),
+    T(idle_reboots_a_servo_in_hardware_error_and_sets_it_up_again),
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),

@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "hal.h"
 #include "hal_opencr.h"
 #include "opencr_model.h"
@@ -79,6 +80,28 @@ int main() {
   for (int i = 0; i < 4; ++i)
     CHECK(model.servo[i].eeprom_writes == 0, "ID %d: EEPROM rewritten on a second boot",
           model.servo[i].id);
+
+  /* issue 22: the checks and the RAM items are hal_motors_setup's (balbot_init runs it) */
+  int bad = 9;
+  const uint8_t verdict = hal_motors_setup(&bad);
+  CHECK(verdict == BALBOT_PROTO_SERVO_SETUP_OK && bad == -1, "set-up verdict %u servo %d",
+        (unsigned)verdict, bad);
+  for (int i = 2; i < 4; ++i)
+    CHECK(model_get(model_find(IDS[i]), 112, 4) == BALBOT_DXL_KNEE_PROFILE_VELOCITY &&
+              model_get(model_find(IDS[i]), 108, 4) == BALBOT_DXL_KNEE_PROFILE_ACCELERATION,
+          "knee %d profiles %u %u", IDS[i], (unsigned)model_get(model_find(IDS[i]), 112, 4),
+          (unsigned)model_get(model_find(IDS[i]), 108, 4));
+  /* another model on a knee's ID is named */
+  model_set(model_find(IDS[3]), 0, 2, 1030);
+  CHECK(hal_motors_setup(&bad) == BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL && bad == 3,
+        "wrong model not found (servo %d)", bad);
+  model_set(model_find(IDS[3]), 0, 2, 1020);
+  /* the set-up items read back: a servo after a Reboot has its defaults */
+  uint8_t lost = 0xFF;
+  CHECK(hal_motors_setup_read(false, &lost) && lost == 0, "wheels' gains lost 0x%x", lost);
+  CHECK(hal_motors_reboot(0), "reboot failed");
+  CHECK(hal_motors_setup_read(false, &lost) && lost == 0x01u, "reboot not seen: 0x%x", lost);
+  CHECK(hal_motors_setup(&bad) == BALBOT_PROTO_SERVO_SETUP_OK, "set-up after the reboot");
 
   /* velocity gains (RAM): robot.toml values on the wheels, knees untouched (defaults) */
   CHECK(BALBOT_DXL_VELOCITY_P_GAIN != 100 && BALBOT_DXL_VELOCITY_I_GAIN != 1920,

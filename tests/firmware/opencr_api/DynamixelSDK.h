@@ -50,6 +50,14 @@ class PacketHandler {
                          uint8_t *param, uint16_t param_length) = 0;
   virtual int syncWriteTxOnly(PortHandler *port, uint16_t start_address, uint16_t data_length,
                               uint8_t *param, uint16_t param_length) = 0;
+  /* issue 22's servo set-up and Reboot (packet_handler.h of the SDK 3.x in the core) */
+  virtual int ping(PortHandler *port, uint8_t id, uint16_t *model_number,
+                   uint8_t *error = 0) = 0;
+  virtual int reboot(PortHandler *port, uint8_t id, uint8_t *error = 0) = 0;
+  virtual int readTxRx(PortHandler *port, uint8_t id, uint16_t address, uint16_t length,
+                       uint8_t *data, uint8_t *error = 0) = 0;
+  virtual int writeTxRx(PortHandler *port, uint8_t id, uint16_t address, uint16_t length,
+                        uint8_t *data, uint8_t *error = 0) = 0;
 };
 
 class GroupSyncWrite {

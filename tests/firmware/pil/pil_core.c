@@ -47,6 +47,7 @@ uint8_t hal_motors_setup(int *motor) {
   *motor = -1;
   return 0u; /* ok */
 }
+bool hal_motors_reboot(int motor) { return motor >= 0; }
 bool hal_motors_setup_read(bool knees, uint8_t *lost) {
   (void)knees;
   *lost = 0u;
