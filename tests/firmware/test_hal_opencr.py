@@ -74,6 +74,8 @@ MUTANTS = {
     "bus used before setBaudRate": (
         "bus_ok = port->openPort() && port->setBaudRate(BALBOT_DXL_BAUD);",
         "bus_ok = true;"),
+    "micros() wrap not extended": (
+        "if (now < last) high += (uint64_t)1 << 32;", "if (now < last) high += 0u;"),
     "pitch and roll swapped": (
         "out->rpy_deg[i] = imu.rpy[i];", "out->rpy_deg[i] = imu.rpy[i == 2 ? 2 : 1 - i];"),
 }

@@ -102,9 +102,11 @@ def test_the_min_max_guard_around_dynamixelsdk_is_what_makes_it_compile(
 OPENCR_FLASH_BYTES = 786_432
 OPENCR_RAM_BYTES = 256_788
 # What balbot's own code may take of that (the OpenCR core, USB stack and DynamixelSDK need
-# the rest): measured 24,720 B flash and 1,688 B RAM (Dec 2026); a budget of about 1.3x and
-# 2.4x. Growing past it is a decision: raise the budget here with the new measurement.
-BALBOT_FLASH_BUDGET = 32 * 1024
+# the rest): measured 24,720 B flash and 1,688 B RAM (Dec 2026); 37,428 B and 1,920 B after
+# issue 18's FBFN block and issue 22's servo set-up, reboot and bus defences (merged; the
+# share of each not measured apart); a budget of about 1.3x and 2.1x. Growing past it is a
+# decision: raise the budget here with the new measurement.
+BALBOT_FLASH_BUDGET = 48 * 1024
 BALBOT_RAM_BUDGET = 4 * 1024
 
 

@@ -189,5 +189,15 @@ int main() {
   uint8_t back[4] = {0, 0, 0, 0};
   CHECK(hal_nv_read(100, back, 4) && memcmp(back, table, 4) == 0, "nv read back");
   CHECK(!hal_nv_write(4094, table, 4) && !hal_nv_read(4097, back, 1), "out of range accepted");
+
+  /* issue 22: micros() is 32 bits (cores/arduino/wiring.c) and wraps every 2^32 us = 71.6 min;
+   * hal_time_us extends it: 2 ms before the wrap, then 5 ms later (micros() reads 2999) */
+  model.now_us = 0xFFFFFFFFull - 2000u;
+  const uint64_t before_wrap = hal_time_us();
+  model.now_us += 5000u;
+  const uint64_t after_wrap = hal_time_us();
+  CHECK(after_wrap - before_wrap == 5000u && after_wrap > 0xFFFFFFFFull,
+        "across the micros() wrap: %llu -> %llu", (unsigned long long)before_wrap,
+        (unsigned long long)after_wrap);
   return failures ? 1 : 0;
 }
