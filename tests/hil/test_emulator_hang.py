@@ -1,6 +1,6 @@
 """A hung board (issue 22): `--fault hang` stops the firmware's loop as a spinning
 HardFault_Handler would (variants/OpenCR/bsp/opencr/stm32f7xx_it.c). Outcome: the wheels'
-Bus Watchdog (XM430 address 98, set by the firmware to 5 x 20 ms when it arms them) stops
+Bus Watchdog (XM430 address 98, set by the firmware to 5 x 20 ms at boot) stops
 them within 150 ms of robot time, the STM32 IWDG (the core's wdg driver, 2 s) resets the
 board, and it comes back in mode idle with every servo limp. Robot time only (truth
 records every 1 ms, the emulator's counters)."""

@@ -69,8 +69,12 @@ def test_the_walk_is_fixed_by_the_seed(emu_lib) -> None:
         _close(w)
     assert walks[0] == walks[1] != walks[2]
     w = World.create(ROBOT, lib=emu_lib, private=True, seed=7)
-    w.run_until(boot_us(ROBOT))               # nothing before the calibration ends
-    assert _walk(w) == [0.0, 0.0, 0.0]
+    w.run_until(boot_us(ROBOT))               # nothing before the calibration ends:
+    # only the servo set-up after it (issue 22: ~8 ms of bus packets in balbot_init) has
+    # walked; a walk from power-on would have had the 1.28 s calibration (sigma ~1.1)
+    since_s = (w.t_us - boot_us(ROBOT)) / 1e6
+    assert 0 < since_s < 0.02
+    assert all(abs(x) < 5 * math.sqrt(since_s) for x in _walk(w)), _walk(w)
     _close(w)
 
 
