@@ -15,25 +15,35 @@
 
 #include "balbot_blocks.h"
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "balbot_telemetry.h"
 #include "hal.h"
 #include "link.h"
 #include "param_store.h"
+#include "safety.h"
 
 #define DEG2RAD 0.017453292519943295f
 #define TRACK_RING ((unsigned)BALBOT_TRACK_QUEUE_POINTS) /* future points kept (host streams ahead) */
 #define MOTOR_BACKOFF_MIN 8u     /* steps without a read after a failed group read... */
 #define MOTOR_BACKOFF_MAX ((unsigned)BALBOT_CONTROL_RATE_HZ) /* ...doubling up to 1 s */
-/* One lost or corrupt status packet must not drop a balancing robot: the first failed
- * group read in a row only skips that period (the servos hold their last goals); the next
- * consecutive failure is a motor fault. A hardware error is never tolerated. */
-#define MOTOR_MISSES_TOLERATED 1u
 #define OVERRUN_FLAG_US 1000000u /* the overrun bit stays set 1 s after the last overrun */
 #define REBASE_US 1000000u       /* onboard: restart propagation from q_r every second */
 #define TORQUE_REFRESH_US 100000u /* torque-off re-sent this often while the wheels are off */
+#define TORQUE_VERIFY_STEPS 4u   /* armed: one pair's Torque Enable read back every 4 periods:
+                                  * each pair every 8 (40 ms at 200 Hz) */
 #define BATTERY_TAU_S 1.0f       /* low-pass of the battery reading */
 #define BATTERY_HYST_V 0.2f      /* the low-battery flag clears this much above the limit */
 #define ALL_MOTORS ((uint8_t)((1u << HAL_NUM_MOTORS) - 1u))
+/* A hung board must stop the wheels by itself: the wheels' Bus Watchdog (100 ms of bus
+ * silence: the loop writes goals every period, so only a hang is that silent) and the
+ * independent watchdog, refreshed after each control step. Its timeout must exceed the
+ * longest healthy stall: an EEPROM page transfer + sector erase (~1 s, hal.h). */
+#define BUS_WATCHDOG_UNITS 5u    /* x 20 ms */
+#define BUS_QUIET_US 80000u      /* a bus this quiet may have tripped a wheel's watchdog */
+#define IWDG_TIMEOUT_MS 2000u
+#define SETUP_RETRY_US 500000u   /* idle with a servo not set up: set-up tried again this often */
+#define SETUP_CHECK_STEPS 8u     /* idle: one pair's set-up RAM items read back this often */
+#define REBOOT_RETRY_US 1000000u /* idle: a servo's latched hardware error, Reboot this often */
 
 typedef struct {
   uint64_t t_us; /* robot time the point refers to */
@@ -56,19 +66,30 @@ static struct {
   bool have_point;
   ref_point_t last_pushed;     /* the newest point received: onboard mode starts from it */
   bool have_pushed;
-  /* safety */
-  bool tilt_latched, motor_latched, imu_latched;
-  bool imu_bad;                /* the last IMU read failed or was not finite */
+  /* safety: arming, latches, degraded modes (safety.c) */
+  balbot_safety_t safe;
   float acc_tilt;              /* pitch the accelerometer alone reads (rad; 0 without one) */
   float lib_pitch;             /* pitch of the IMU library's own filter (cIMU rpy, rad) */
-  const char *refusal;         /* why the last balbot_set_mode returned false */
-  unsigned motor_skip, motor_backoff, motor_misses;
+  balbot_refusal_t refusal;    /* why the last balbot_set_mode returned false */
+  unsigned motor_skip, motor_backoff;
   hal_motors_t motors;         /* last good group read */
   uint64_t overrun_until_us;
   float battery_filt;
   bool torque_known, wheels_cmd_on, knees_cmd_on;
+  unsigned torque_check;       /* armed steps since the last Torque Enable read-back */
+  bool bus_dog_stale;          /* the wheels' Bus Watchdog may not hold BUS_WATCHDOG_UNITS */
+  uint64_t goals_sent_us;      /* the last goal write (the bus's heartbeat) */
+  bool torque_check_knees;     /* the pair the next read-back is of */
   uint64_t torque_sent_us;     /* when the last torque write went out */
+  balbot_servo_setup_t setup;  /* hal_motors_setup's verdict, or rebooted */
+  uint64_t setup_retry_us;     /* idle: the next set-up attempt */
+  unsigned setup_check;        /* idle steps since the last set-up read-back */
+  bool setup_check_knees;      /* the pair it is of */
+  uint64_t reboot_retry_us;    /* idle: the next automatic Reboot of a servo in error */
 } g;
+
+static const uint8_t DXL_ID[HAL_NUM_MOTORS] = {BALBOT_DXL_ID_WHEEL_L, BALBOT_DXL_ID_WHEEL_R,
+                                               BALBOT_DXL_ID_KNEE_L, BALBOT_DXL_ID_KNEE_R};
 
 static float clampf(float x, float lo, float hi) { return x < lo ? lo : (x > hi ? hi : x); }
 static float P(unsigned id) { return g.param[id]; }
@@ -112,10 +133,88 @@ static void imu_to_body(hal_imu_t *imu) {
   imu->rpy_deg[1] = atan2f(-u[0], sqrtf(u[1] * u[1] + u[2] * u[2])) / DEG2RAD;
 }
 
+/* ---- servo set-up ------------------------------------------------------------------ */
+
+const balbot_servo_setup_t *balbot_servo_setup(void) { return &g.setup; }
+
+/* The set-up (hal_motors_setup: checks, RAM items written and read back). Torque is off
+ * (boot, idle). A rebooted servo counts as recovered once it passes again. */
+static void servo_setup_run(void) {
+  int motor = -1;
+  const uint8_t was = g.setup.state;
+  const uint8_t r = hal_motors_setup(&motor);
+  g.setup.state = r;
+  g.setup.id = r == BALBOT_PROTO_SERVO_SETUP_OK || motor < 0 || motor >= HAL_NUM_MOTORS
+                   ? 0u : DXL_ID[motor];
+  if (r == BALBOT_PROTO_SERVO_SETUP_OK && was == BALBOT_PROTO_SERVO_SETUP_REBOOTED)
+    g.setup.reboots++;
+  set_fault(BALBOT_FAULT_SERVO_SETUP, r != BALBOT_PROTO_SERVO_SETUP_OK);
+}
+
+/* A servo's RAM settings are back at their defaults (it rebooted: a brownout, a Reboot):
+ * its gains or profiles are the factory ones, its Bus Watchdog off. Stop (the motor latch:
+ * wheels off until re-armed) and refuse arming until idle has run the set-up again. */
+static void servo_rebooted(uint8_t lost) {
+  int i = 0;
+  while (i < HAL_NUM_MOTORS - 1 && !((lost >> i) & 1u)) i++;
+  g.setup.state = BALBOT_PROTO_SERVO_SETUP_REBOOTED;
+  g.setup.id = DXL_ID[i];
+  set_fault(BALBOT_FAULT_SERVO_SETUP, true);
+  balbot_safety_motors_failed(&g.safe);
+  g.bus_dog_stale = true;
+  g.torque_known = false;
+}
+
+/* Idle (the robot stopped) with a servo not set up: try the set-up again, outside any
+ * control step; the steps it covered are skipped, not counted as overruns. */
+static void servo_setup_retry(void) {
+  const uint64_t now = hal_time_us();
+  if (g.st.mode != BALBOT_MODE_IDLE || g.setup.state == BALBOT_PROTO_SERVO_SETUP_OK ||
+      now < g.setup_retry_us)
+    return;
+  servo_setup_run();
+  const uint64_t end = hal_time_us();
+  g.setup_retry_us = end + SETUP_RETRY_US;
+  while (g.next_us <= end) g.next_us += BALBOT_CONTROL_PERIOD_US;
+}
+
+/* Not driving: one pair's set-up RAM items read back every SETUP_CHECK_STEPS periods, so a
+ * servo that rebooted while limp (its torque reads off either way) is found before arming. */
+static void servo_setup_check(void) {
+  if (g.setup.state != BALBOT_PROTO_SERVO_SETUP_OK || g.motors.ok_mask != ALL_MOTORS ||
+      ++g.setup_check < SETUP_CHECK_STEPS)
+    return;
+  uint8_t lost = 0;
+  if (!hal_motors_setup_read(g.setup_check_knees, &lost)) return; /* again next period */
+  g.setup_check = 0;
+  g.setup_check_knees = !g.setup_check_knees;
+  if (lost) servo_rebooted(lost);
+}
+
+/* Idle with a servo reporting a hardware error (an overload shutdown latches it and keeps
+ * its torque off until a Reboot): send it a Reboot, then set it up again (its RAM items
+ * are back at their defaults). Only in idle: the robot is stopped and limp. */
+static void servo_error_reboot(uint64_t now) {
+  if (g.st.mode != BALBOT_MODE_IDLE || now < g.reboot_retry_us) return;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+    if (!((g.motors.ok_mask >> i) & 1u) || g.motors.hw_error[i] == 0u) continue;
+    g.reboot_retry_us = now + REBOOT_RETRY_US;
+    if (!hal_motors_reboot(i)) return;
+    g.motors.hw_error[i] = 0;
+    g.setup.state = BALBOT_PROTO_SERVO_SETUP_REBOOTED;
+    g.setup.id = DXL_ID[i];
+    set_fault(BALBOT_FAULT_SERVO_SETUP, true);
+    g.setup_retry_us = 0; /* set up again at the next poll */
+    g.bus_dog_stale = true;
+    return;
+  }
+}
+
 void balbot_init(void) {
   memset(&g, 0, sizeof g);
   for (unsigned i = 0; i < BALBOT_PARAM_COUNT; ++i) g.param[i] = balbot_param_defs[i].value;
   g.st.mode = BALBOT_MODE_IDLE;
+  balbot_safety_init(&g.safe);
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER);
   g.battery_filt = -1.0f;
   g.motor_backoff = MOTOR_BACKOFF_MIN;
@@ -124,6 +223,18 @@ void balbot_init(void) {
   balbot_param_store_load(); /* a valid stored table replaces the defaults */
   g.st.controller = (uint8_t)P(BALBOT_P_CONTROLLER); /* (knee goals: moved with the offsets) */
   balbot_link_init();
+  /* the step grid starts here; its first step comes after the servo set-up and the Bus
+   * Watchdog write below (~10 ms of packets), on the grid, so neither shifts it nor
+   * counts as an overrun */
+  const uint64_t t0 = hal_time_us();
+  g.started = true;
+  servo_setup_run();
+  /* at boot, outside any control step (four writes with status take ~1 ms: more than a
+   * fast loop's slack); re-written on arming only when it may have tripped */
+  g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
+  g.goals_sent_us = hal_time_us();
+  g.next_us = t0 + BALBOT_CONTROL_PERIOD_US * (1u + (g.goals_sent_us - t0) / BALBOT_CONTROL_PERIOD_US);
+  hal_watchdog_start(IWDG_TIMEOUT_MS);
 }
 
 /* ---- commands ---------------------------------------------------------------------- */
@@ -149,41 +260,26 @@ static bool latest_due_point(uint64_t now, ref_point_t *out) {
   return found;
 }
 
-const char *balbot_mode_refusal(void) { return g.refusal; }
+const char *balbot_mode_refusal(void) { return balbot_safety_refusal_text(g.refusal); }
 
 bool balbot_set_mode(balbot_mode_t mode) {
-  g.refusal = "no such mode";
+  g.refusal = BALBOT_PROTO_MODE_REFUSAL_NO_SUCH_MODE;
   if ((unsigned)mode > (unsigned)BALBOT_MODE_ONBOARD) return false;
   const uint64_t now = hal_time_us();
-  if (mode != BALBOT_MODE_IDLE) {
-    const bool armed = g.st.mode != BALBOT_MODE_IDLE && !g.tilt_latched && !g.motor_latched &&
-                       !g.imu_latched;
-    if (!armed) {
-      /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): only near upright,
-       * with fresh sensor data (have_ticks: the last step sensed everything), every servo
-       * answering and the IMU working. A refused command does not feed the watchdog. */
-      /* upright by the filter and by the accelerometer alone (a robot tilted at boot looks
-       * level to the IMU library's filter for its first second), and only once the attitude
-       * estimate has converged (control_step's att_settle) */
-      const float rearm = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD;
-      const bool upright = fabsf(g.st.pitch) < rearm && fabsf(g.acc_tilt) < rearm &&
-                           fabsf(g.lib_pitch) < rearm;
-      const bool settled = g.state[BALBOT_STATE_ATT_SETTLE] + 0.5f * BALBOT_CONTROL_T >=
-                           P(BALBOT_P_ATT_SETTLE_S);
-      const char *why = NULL;
-      if (g.imu_bad) why = "IMU fault";
-      else if (g.st.faults & (BALBOT_FAULT_MOTOR_MISSING | BALBOT_FAULT_MOTOR_ERROR))
-        why = "servo fault";
-      else if (!g.have_ticks) why = "no sensor data yet";
-      else if (!upright) why = "not upright";
-      else if (!settled) why = "attitude settling"; /* transient: the host may ask again */
-      if (why != NULL) {
-        g.refusal = why;
-        return false;
-      }
-      g.tilt_latched = g.motor_latched = g.imu_latched = false;
-      set_fault(BALBOT_FAULT_TILT, false);
-      set_fault(BALBOT_FAULT_IMU, false);
+  if (mode != BALBOT_MODE_IDLE && !balbot_safety_armed(&g.safe, g.st.mode)) {
+    /* Arming (from idle, after a tilt cutoff, a motor or an IMU fault): safety.c decides.
+     * A refused command does not feed the watchdog. */
+    const balbot_arm_inputs_t in = {
+        .have_ticks = g.have_ticks,
+        .servos_set_up = g.setup.state == BALBOT_PROTO_SERVO_SETUP_OK,
+        .pitch = g.st.pitch, .lib_pitch = g.lib_pitch,
+        .acc_tilt = g.acc_tilt, .rearm_tilt = P(BALBOT_P_REARM_TILT_DEG) * DEG2RAD,
+        .att_settle = g.state[BALBOT_STATE_ATT_SETTLE], .att_settle_s = P(BALBOT_P_ATT_SETTLE_S),
+        .period_s = BALBOT_CONTROL_T};
+    const balbot_refusal_t why = balbot_safety_arm(&g.safe, &in, &g.st.faults);
+    if (why != BALBOT_REFUSAL_NONE) {
+      g.refusal = why;
+      return false;
     }
   }
   g.st.last_host_us = now;
@@ -337,27 +433,27 @@ static motors_read_t read_motors(void) {
   }
   hal_motors_t m;
   memset(&m, 0, sizeof m);
-  const bool answered = hal_motors_read(&m) && (m.ok_mask & ALL_MOTORS) == ALL_MOTORS;
+  const uint8_t answered = hal_motors_read(&m) ? ALL_MOTORS : (uint8_t)(m.ok_mask & ALL_MOTORS);
   bool hw_err = false;
   for (int i = 0; i < HAL_NUM_MOTORS; ++i)
-    if ((m.ok_mask >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
-  if (!answered && !hw_err && g.motor_misses < MOTOR_MISSES_TOLERATED &&
-      !(g.st.faults & BALBOT_FAULT_MOTOR_MISSING)) {
-    g.motor_misses++;
-    return MOTORS_MISSED;
-  }
-  set_fault(BALBOT_FAULT_MOTOR_MISSING, !answered);
-  set_fault(BALBOT_FAULT_MOTOR_ERROR, hw_err);
-  if (!answered) {
+    if ((answered >> i) & 1u) hw_err = hw_err || m.hw_error[i] != 0;
+  const balbot_motors_verdict_t v = balbot_safety_motors(&g.safe, answered, hw_err, &g.st.faults);
+  if (v == BALBOT_MOTORS_MISSED) return MOTORS_MISSED;
+  if (v == BALBOT_MOTORS_FAILED && answered != ALL_MOTORS) {
     g.motor_skip = g.motor_backoff;
     g.motor_backoff = g.motor_backoff >= MOTOR_BACKOFF_MAX / 2u ? MOTOR_BACKOFF_MAX
                                                                  : g.motor_backoff * 2u;
     return MOTORS_FAILED;
   }
   g.motor_backoff = MOTOR_BACKOFF_MIN;
-  g.motor_misses = 0;
-  g.motors = m;
-  return hw_err ? MOTORS_FAILED : MOTORS_OK;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) { /* a knee's tolerated miss: its last values */
+    if (!((answered >> i) & 1u)) continue;
+    g.motors.present_velocity[i] = m.present_velocity[i];
+    g.motors.present_position[i] = m.present_position[i];
+    g.motors.hw_error[i] = m.hw_error[i];
+  }
+  g.motors.ok_mask = answered;
+  return v == BALBOT_MOTORS_OK ? MOTORS_OK : MOTORS_FAILED;
 }
 
 static void update_battery(void) {
@@ -370,18 +466,42 @@ static void update_battery(void) {
   else if (g.battery_filt > lo + BATTERY_HYST_V) set_fault(BALBOT_FAULT_LOW_BATTERY, false);
 }
 
-static void apply_torque(uint64_t now, bool wheels, bool knees) {
+/* true when this call switched the knees' torque on */
+static bool apply_torque(uint64_t now, bool wheels, bool knees) {
   /* A sync write gets no status packet, so "sent" is not "received": while the wheels are
    * meant to be off, torque-off is re-sent every TORQUE_REFRESH_US in case a packet was
    * lost. Remembered only once the write went out: a failed write is retried next period. */
   const bool refresh = !wheels && now - g.torque_sent_us >= TORQUE_REFRESH_US;
-  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh) return;
+  if (g.torque_known && wheels == g.wheels_cmd_on && knees == g.knees_cmd_on && !refresh)
+    return false;
+  const bool wheels_up = wheels && !(g.torque_known && g.wheels_cmd_on);
+  const bool knees_up = knees && !(g.torque_known && g.knees_cmd_on);
+  /* arming the wheels: rewrite their Bus Watchdog first when it may have tripped (the bus
+   * was quiet, e.g. an EEPROM stall in idle; a servo fault: it may have been off the bus)
+   * or the last write failed: a tripped one refuses goals until written again */
+  if (wheels_up && (g.bus_dog_stale || now - g.goals_sent_us > BUS_QUIET_US))
+    g.bus_dog_stale = !hal_motors_bus_watchdog(BUS_WATCHDOG_UNITS);
   if (hal_motors_torque(wheels, knees)) {
+    /* torque switched on: read it back from the next period on (the wheels first), not
+     * a whole verify cycle later, so a lost torque-on leaves a wheel limp ~2 periods */
+    if (wheels_up || knees_up) { /* (not in this step: torque + read-back overrun 500 Hz) */
+      g.torque_check = TORQUE_VERIFY_STEPS - 2u;
+      g.torque_check_knees = !wheels_up;
+    }
     g.torque_known = true;
     g.wheels_cmd_on = wheels;
     g.knees_cmd_on = knees;
     g.torque_sent_us = now;
+    return knees_up;
   }
+  return false;
+}
+
+/* A goal write went out now: the bus's heartbeat for the wheels' Bus Watchdog. A gap longer
+ * than BUS_QUIET_US before it (an EEPROM stall, say) may have tripped it. */
+static void goals_sent(uint64_t now) {
+  if (now - g.goals_sent_us > BUS_QUIET_US) g.bus_dog_stale = true;
+  g.goals_sent_us = now;
 }
 
 /* ---- references -------------------------------------------------------------------- */
@@ -429,9 +549,10 @@ static bool fill_reference(uint64_t now, float ref[BALBOT_REF_N]) {
 /* Wheels off: torque off (re-sent periodically) and zero goal velocities every period, so a
  * lost torque-off packet never leaves a wheel running on its last goal. */
 static void wheels_off(uint64_t now, bool knees_hold) {
-  apply_torque(now, false, knees_hold);
+  (void)apply_torque(now, false, knees_hold);
   const int32_t stop[2] = {0, 0};
   (void)hal_motors_write(stop, g.st.knee_goal);
+  goals_sent(now);
   g.st.wheels_on = false;
   g.st.wheel_goal[0] = g.st.wheel_goal[1] = 0;
   g.was_driving = false;
@@ -453,16 +574,12 @@ static void control_step(uint64_t now) {
   memset(&imu, 0, sizeof imu);
   const bool imu_ok = hal_imu_read(&imu) && imu_finite(&imu);
   if (imu_ok) imu_to_body(&imu);
-  g.imu_bad = !imu_ok;
   /* gravity in board axes (x forward, z up): a still body pitched by th reads
    * (-g sin th, 0, g cos th). cIMU's Madgwick starts level after begin() and turns toward
    * the true tilt at ~11.5 deg/s, so right after boot only the accelerometer tells. */
   g.acc_tilt = atan2f(-(float)imu.acc_raw[0], (float)imu.acc_raw[2]);
   g.lib_pitch = imu.rpy_deg[1] * DEG2RAD;
-  /* Latched like a tilt: once the IMU failed while driving, re-arming needs a mode command
-   * (and the upright check), never just the IMU coming back. */
-  if (!imu_ok && st->mode != BALBOT_MODE_IDLE) g.imu_latched = true;
-  set_fault(BALBOT_FAULT_IMU, !imu_ok || g.imu_latched);
+  balbot_safety_imu(&g.safe, imu_ok, st->mode, &st->faults); /* latched while driving */
   const motors_read_t motors = read_motors();
   if (motors == MOTORS_MISSED && imu_ok) {
     /* A tolerated miss: no fresh encoders, so no control step; the servos keep the last
@@ -471,12 +588,16 @@ static void control_step(uint64_t now) {
     return;
   }
   const bool motors_ok = motors == MOTORS_OK;
-  if (!motors_ok) g.motor_latched = true; /* safe stop until a host mode command re-arms */
+  if (!motors_ok) {
+    balbot_safety_motors_failed(&g.safe); /* safe stop until re-armed */
+    g.bus_dog_stale = true;
+  }
   update_battery();
   if (!imu_ok || !motors_ok) {
     /* Blind: no balance possible. Wheels off now; knees keep holding unless a servo is
      * the problem. */
-    wheels_off(now, st->mode != BALBOT_MODE_IDLE && motors_ok);
+    wheels_off(now, balbot_safety_knees_hold(st->mode, motors_ok));
+    servo_error_reboot(now);
     g.have_ticks = false;
     return;
   }
@@ -507,12 +628,10 @@ static void control_step(uint64_t now) {
   sens[BALBOT_SENSOR_ACC_Z_RAW] = (float)imu.acc_raw[2];
 
   /* -- mode -> reference and command ---------------------------------------------- */
-  const bool moving_mode = st->mode == BALBOT_MODE_TELEOP || st->mode == BALBOT_MODE_TRACK ||
-                           st->mode == BALBOT_MODE_ONBOARD;
   const uint64_t timeout_us = (uint64_t)((uint32_t)P(BALBOT_P_HOST_TIMEOUT_MS) * 1000u);
-  if (moving_mode && now > st->last_host_us && now - st->last_host_us > timeout_us) {
+  const uint64_t host_age = now > st->last_host_us ? now - st->last_host_us : 0u;
+  if (balbot_safety_host(st->mode, host_age, timeout_us, &st->faults)) {
     /* Host lost: stop and balance in place; moving again needs a mode command. */
-    set_fault(BALBOT_FAULT_HOST_TIMEOUT, true);
     st->mode = BALBOT_MODE_BALANCE;
   }
   float ref[BALBOT_REF_N], cmd[BALBOT_CMD_N];
@@ -557,14 +676,11 @@ static void control_step(uint64_t now) {
     }
 
   /* -- safety --------------------------------------------------------------------- */
-  /* Written so that a NaN pitch counts as tilted (fabsf(NaN) > x is false). Either estimate
-   * beyond the cutoff cuts: the fused one (attitude_source 1) follows a sudden tilt through
-   * the gyro only, the IMU library's own filter through its accelerometer as well. */
-  const float cut = P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD;
-  if (!(fabsf(st->pitch) <= cut) || !(fabsf(g.lib_pitch) <= cut)) g.tilt_latched = true;
-  set_fault(BALBOT_FAULT_TILT, g.tilt_latched);
-  if (st->mode == BALBOT_MODE_IDLE || g.tilt_latched || g.motor_latched || g.imu_latched) {
+  balbot_safety_tilt(&g.safe, st->pitch, g.lib_pitch, P(BALBOT_P_TILT_CUTOFF_DEG) * DEG2RAD,
+                     &st->faults);
+  if (!balbot_safety_may_drive(&g.safe, st->mode)) {
     wheels_off(now, st->mode != BALBOT_MODE_IDLE);
+    servo_setup_check();
     return;
   }
 
@@ -578,8 +694,37 @@ static void control_step(uint64_t now) {
     wheel[i] = isfinite(w) ? (int32_t)(wheel_flip(i) * w) : 0;
     knee[i] = isfinite(k) ? (int32_t)k + knee_ofs(i) : st->knee_goal[i];
   }
-  apply_torque(now, true, true);
+  if (apply_torque(now, true, true)) {
+    /* the knees' torque goes on now: their first goal is where they are (a knee that sagged
+     * while limp is not snapped back; the Profile Velocity limits the way to the law's) */
+    for (int i = 0; i < 2; ++i) {
+      const int32_t p = g.motors.present_position[HAL_KNEE_L + i];
+      knee[i] = p < BALBOT_KNEE_GOAL_MIN ? BALBOT_KNEE_GOAL_MIN
+                : p > BALBOT_KNEE_GOAL_MAX ? BALBOT_KNEE_GOAL_MAX : p;
+    }
+  }
   (void)hal_motors_write(wheel, knee);
+  goals_sent(now);
+  /* Torque-on went out as a sync write (no status packet): read it back every few periods
+   * and send it again when a servo did not take it (a lost packet, a servo that rebooted). */
+  /* not in a step whose group read already waited for a packet timeout (a knee's lost
+   * status): a second timeout would run it past its period; next period instead */
+  if (++g.torque_check >= TORQUE_VERIFY_STEPS && g.motors.ok_mask == ALL_MOTORS) {
+    const uint8_t pair = g.torque_check_knees ? 0x0Cu : 0x03u;
+    uint8_t on = 0;
+    uint8_t lost = 0;
+    if (hal_motors_torque_read(g.torque_check_knees, &on) &&
+        ((on & pair) == pair || hal_motors_setup_read(g.torque_check_knees, &lost))) {
+      /* off where it should be on: a lost torque-on (send it again), or a servo that
+       * rebooted (its set-up RAM items are the defaults: stop) */
+      if (lost) servo_rebooted(lost);
+      else if ((on & pair) != pair) g.torque_known = false;
+      g.torque_check = 0;
+      g.torque_check_knees = !g.torque_check_knees;
+    } else {
+      g.torque_check = TORQUE_VERIFY_STEPS - 1u; /* no answer (a lost packet): again next period */
+    }
+  }
   memcpy(st->wheel_goal, wheel, sizeof wheel);
   memcpy(st->knee_goal, knee, sizeof knee);
   st->wheels_on = g.wheels_cmd_on;
@@ -588,6 +733,7 @@ static void control_step(uint64_t now) {
 
 void balbot_poll(void) {
   balbot_link_poll();
+  servo_setup_retry();
   const uint64_t now = hal_time_us();
   if (!g.started) {
     g.started = true;
@@ -605,6 +751,7 @@ void balbot_poll(void) {
   g.next_us = start + BALBOT_CONTROL_PERIOD_US;
   set_fault(BALBOT_FAULT_OVERRUN, now < g.overrun_until_us);
   control_step(now);
+  hal_watchdog_refresh(); /* a loop that runs its steps is a healthy one */
   const uint64_t end = hal_time_us();
   if (end > g.next_us) { /* this step itself ran past its period */
     g.st.overruns++;

@@ -30,7 +30,8 @@ typedef struct {
   uint32_t poll_us;              /* simulated time between two balbot_poll() calls */
   uint32_t actuation_latency_us; /* sensor sample -> goal applied to the plant */
   uint32_t dxl_baud;
-  uint32_t bus_timeout_us;       /* how long the master waits for a silent servo */
+  uint32_t bus_timeout_us;       /* how long a Write with status waits for a silent servo
+                                  * (group reads: HAL_MOTORS_READ_TIMEOUT_MS, hal.h) */
   uint8_t dxl_id[EMU_NUM_SERVOS];/* by HAL role: wheel L, wheel R, knee L, knee R */
   uint8_t return_delay;          /* control table address 9, 2 us units */
   int32_t velocity_limit;        /* control table address 44 of the wheels */
@@ -79,30 +80,28 @@ size_t emu_host_exchanges(size_t n, const uint64_t *t_us, const uint8_t *rx,
                           const uint32_t *rx_off, uint8_t *tx, size_t tx_max, uint32_t *tx_marks,
                           uint64_t *now_us);
 
-/* EEPROM (hal_nv_*): EMU_NV_SIZE bytes like the OpenCR's emulation (4 KB). After emu_init,
- * before the firmware boots: load it from ``path`` (a missing file is an erased EEPROM, a
- * shorter one is padded with 0xFF) and write every hal_nv_write through to it. NULL or ""
- * keeps it in RAM. Returns 0, or -1 when the file cannot be read. */
+/* EEPROM (hal_nv_*): EMU_NV_SIZE bytes like the OpenCR core's flash emulation
+ * (variants/OpenCR/hw/driver/drv_eeprom.c, 4 KB). A never-written cell does not read 0xFF:
+ * drv_eeprom_read_byte returns its uninitialised stack variable, which EE_ReadVariable
+ * leaves alone when the address has no entry, i.e. what the previous read left in that
+ * slot (emulated: the last written cell's value a read returned, at first a byte of the
+ * seed). Every byte written takes one 4-byte entry of the 32 KB page (8191 entries); a
+ * write to a full page first copies every written cell to the other page and erases the
+ * full sector (EE_PageTransfer): the CPU stalls EMU_NV_TRANSFER_US. After emu_init, before
+ * the firmware boots: load it from ``path`` (every cell of a file counts as written; a
+ * shorter file is padded with 0xFF; a missing file is a fresh board) and write every
+ * hal_nv_write through to it. NULL or "" keeps it in RAM (a fresh board). Returns 0, or -1
+ * when the file cannot be read. */
 #define EMU_NV_SIZE 4096
+#define EMU_NV_PAGE_ENTRIES 8191u /* (PAGE_SIZE 0x8000 - the page status word) / 4 */
+/* page transfer (4096 EE_ReadVariable scans of the full page) + a 32 KB sector erase: about
+ * 1 s, issue 22's estimate from drv_eeprom.c and the STM32F7 datasheet's erase time */
+#define EMU_NV_TRANSFER_US 1000000u
 int emu_nv_file(const char *path);
 
 /* Faults. Times are simulated microseconds; an event in the past applies now. */
-typedef enum {
-  EMU_F_PUSH = 1,        /* a: force N (forward +), b: duration s */
-  EMU_F_STEP = 2,        /* a: 0 left, 1 right; b: 1 on the step, 0 off */
-  EMU_F_BATTERY = 3,     /* a: supply volts */
-  EMU_F_SERVO_MISSING = 4,/* a: role 0..3; b: 1 missing, 0 back */
-  EMU_F_SERVO_STALL = 5, /* a: role 0..3: overload shutdown (hardware error, torque off) */
-  EMU_F_IMU_NOISE = 6,   /* a: noise sigma multiplier (1 = nominal) */
-  EMU_F_IMU_BIAS = 7,    /* a: axis 0 roll, 1 pitch, 2..4 gyro x,y,z; b: bias, in what the
-                          * IMU reports (deg; gyro raw LSB) */
-  EMU_F_IMU_FAIL = 8,    /* a: 1 the IMU reports not ready, 0 ready */
-  EMU_F_LINK_DROP = 9,   /* a: probability a host byte is lost */
-  EMU_F_LINK_GARBLE = 10,/* a: probability a host byte gets one bit flipped */
-  EMU_F_LINK_SILENCE = 11,/* a: 1 nothing from the host reaches the board, 0 restored */
-  EMU_F_HOST_CLOSED = 12, /* a: 1 no host has the USB port open (writes refused), 0 open */
-  EMU_F_PAYLOAD = 13      /* a: mass kg fixed to the body, b: its height above the axle m */
-} emu_fault_kind_t;
+/* emu_fault_kind_t (EMU_F_*): codegen/emu_faults.toml, rendered into emu_fault_kinds.h */
+#include "emu_fault_kinds.h"
 int emu_fault(uint64_t t_us, int kind, double a, double b);
 
 /* Built wrong on purpose (emu_build.c), before or after boot: a: role 0..3 (or the
@@ -156,6 +155,14 @@ typedef struct {
    * sees: wait for the next control step + actuation latency) */
   uint64_t rx_to_actuation_us, rx_to_actuation_count;
   uint64_t usb_writes_refused;  /* hal_serial_write calls refused (full ring / no host) */
+  uint64_t nv_page_transfers;   /* EEPROM page transfers + sector erases (each a CPU stall) */
+  uint64_t board_resets;        /* the IWDG reset the board (after EMU_F_HANG) */
+  uint64_t bus_watchdog_trips;  /* servos stopped by their Bus Watchdog (address 98) */
+  uint64_t hang_us;             /* when the last EMU_F_HANG took the CPU */
+  uint64_t torque_reads;        /* Torque Enable read-backs (hal_motors_torque_read) */
+  uint64_t bus_packets_lost;    /* Dynamixel packets lost (EMU_F_BUS_DROP) */
+  uint64_t bus_status_corrupt;  /* status packets damaged (EMU_F_BUS_CORRUPT) */
+  uint64_t servo_reboots;       /* servo RAM areas reset (EMU_F_SERVO_REBOOT, _BROWNOUT) */
 } emu_stats_t;
 void emu_stats(emu_stats_t *out);
 /* The gyro bias random walk's standard Wiener process per axis (x, y, z; sqrt(s)) now: the

@@ -39,13 +39,13 @@ static void apply_fault(const emu_event_t *e) {
   case EMU_F_SERVO_MISSING:
     if (role >= 0 && role < EMU_NUM_SERVOS) {
       w->servo[role].present = e->b == 0.0;
-      if (!w->servo[role].present) w->servo[role].ct[CT_TORQUE_ENABLE] = 0; /* unpowered */
+      if (!w->servo[role].present) w->servo[role].ct[XM430_ADDR_TORQUE_ENABLE] = 0; /* unpowered */
     }
     break;
   case EMU_F_SERVO_STALL:
     if (role >= 0 && role < EMU_NUM_SERVOS) { /* XM430 overload shutdown */
-      w->servo[role].ct[CT_HARDWARE_ERROR] |= 0x20;
-      w->servo[role].ct[CT_TORQUE_ENABLE] = 0;
+      w->servo[role].ct[XM430_ADDR_HARDWARE_ERROR_STATUS] |= 0x20;
+      w->servo[role].ct[XM430_ADDR_TORQUE_ENABLE] = 0;
     }
     break;
   case EMU_F_IMU_NOISE:
@@ -76,6 +76,42 @@ static void apply_fault(const emu_event_t *e) {
     break;
   case EMU_F_HOST_CLOSED:
     w->host_closed = e->a != 0.0;
+    break;
+  case EMU_F_TORQUE_LOST:
+    if (role >= 0 && role < EMU_NUM_SERVOS) w->servo[role].torque_lost++;
+    break;
+  case EMU_F_BUS_DROP:
+    w->bus_drop_p = e->a;
+    break;
+  case EMU_F_BUS_CORRUPT:
+    w->bus_corrupt_p = e->a;
+    w->bus_truncate = e->b != 0.0;
+    break;
+  case EMU_F_SERVO_REBOOT:
+    emu_servo_reboot(role);
+    break;
+  case EMU_F_SERVO_BROWNOUT: /* the supply dipped below the servos' minimum: all reset */
+    for (int i = 0; i < EMU_NUM_SERVOS; i++) emu_servo_reboot(i);
+    break;
+  case EMU_F_SERVO_MODEL: /* Model Number (0, read-only EEPROM): another servo on that ID */
+    if (role >= 0 && role < EMU_NUM_SERVOS)
+      emu_ct_put(w->servo[role].ct, XM430_ADDR_MODEL_NUMBER, (uint32_t)e->b, 2);
+    break;
+  case EMU_F_SERVO_MODE: /* Operating Mode (11, EEPROM) left at another value */
+    if (role >= 0 && role < EMU_NUM_SERVOS) w->servo[role].ct[XM430_ADDR_OPERATING_MODE] = (uint8_t)e->b;
+    break;
+  case EMU_F_SERVO_VELOCITY_LIMIT: /* Velocity Limit (44, EEPROM) */
+    if (role >= 0 && role < EMU_NUM_SERVOS)
+      emu_ct_set_s32(&w->servo[role], XM430_ADDR_VELOCITY_LIMIT, (int32_t)e->b);
+    break;
+  case EMU_F_HANG:
+    w->hung = true;
+    w->stats.hang_us = e->t_us;
+    break;
+  case EMU_F_EEPROM_PAGE: /* drv_eeprom.c: the next write to a full page transfers it */
+    w->nv_page_used = e->a <= 0.0 ? 0u
+                      : e->a >= (double)EMU_NV_PAGE_ENTRIES ? EMU_NV_PAGE_ENTRIES
+                                                             : (uint32_t)e->a;
     break;
   case EMU_F_PAYLOAD: {
     /* a point mass on the body's axis, b above the axle: the run-time mass, CoM height and
@@ -110,7 +146,7 @@ void emu_apply_due_events(void) {
 
 int emu_fault(uint64_t t_us, int kind, double a, double b) {
   emu_world_t *w = &emu_w;
-  if (kind < EMU_F_PUSH || kind > EMU_F_PAYLOAD) return -1;
+  if (!emu_fault_kind_known(kind)) return -1;
   /* reuse a finished slot so a long session can inject any number of faults */
   int slot = -1;
   for (int i = 0; i < w->n_events; i++)

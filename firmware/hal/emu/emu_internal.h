@@ -4,6 +4,7 @@
 #define BALBOT_EMU_INTERNAL_H
 
 #include "balbot_proto.h"
+#include "balbot_xm430.h"
 #include "emu.h"
 #include "emu_plant.h"
 #include "hal.h"
@@ -14,17 +15,9 @@
 #define EMU_REC_CAP 4096
 #define EMU_HOLD_CAP 16
 
-/* XM430 control table addresses (e-Manual, Protocol 2.0) */
-enum {
-  CT_MODEL_NUMBER = 0, CT_FIRMWARE_VERSION = 6, CT_ID = 7, CT_BAUD_RATE = 8,
-  CT_RETURN_DELAY = 9, CT_OPERATING_MODE = 11, CT_TEMPERATURE_LIMIT = 31,
-  CT_MAX_VOLTAGE = 32, CT_MIN_VOLTAGE = 34, CT_PWM_LIMIT = 36, CT_VELOCITY_LIMIT = 44,
-  CT_MAX_POSITION = 48, CT_MIN_POSITION = 52, CT_TORQUE_ENABLE = 64, CT_LED = 65,
-  CT_STATUS_RETURN_LEVEL = 68, CT_HARDWARE_ERROR = 70, CT_GOAL_VELOCITY = 104,
-  CT_GOAL_POSITION = 116, CT_REALTIME_TICK = 120, CT_PRESENT_PWM = 124,
-  CT_PRESENT_VELOCITY = 128, CT_PRESENT_POSITION = 132, CT_PRESENT_INPUT_VOLTAGE = 144,
-  CT_PRESENT_TEMPERATURE = 146
-};
+/* XM430 control table addresses (XM430_ADDR_*): codegen/xm430.toml, rendered into the
+ * generated core as balbot_xm430.h */
+_Static_assert(EMU_CT_SIZE >= XM430_TABLE_SIZE, "emu.h: EMU_CT_SIZE < the XM430 table");
 
 typedef struct { uint64_t s[4]; } emu_rng_t;
 
@@ -32,6 +25,8 @@ typedef struct {
   uint8_t ct[EMU_CT_SIZE];
   bool present; /* on the bus and powered (a hardware error, e.g. overload, is latched in
                  * the table's Hardware Error Status until a reboot, as on the servo) */
+  uint64_t last_rx_us; /* the last instruction packet it heard (its Bus Watchdog counts) */
+  unsigned torque_lost; /* EMU_F_TORQUE_LOST: torque-on packets still to be lost */
 } emu_servo_t;
 
 typedef struct {
@@ -72,7 +67,7 @@ typedef struct {
   size_t pend_head, pend_len;
   emu_event_t events[EMU_EVENT_CAP];
   int n_events;
-  emu_rng_t rng_imu, rng_link, rng_walk;
+  emu_rng_t rng_imu, rng_link, rng_walk, rng_bus;
   double gyro_walk[3]; /* standard Wiener process per gyro axis since cIMU calibrated (sqrt(s)) */
   double imu_noise_scale;
   bool imu_fail;
@@ -87,6 +82,9 @@ typedef struct {
   double imu_yaw_deg; /* cIMU rpy[2] */
   double link_drop_p, link_garble_p;
   bool link_silent;
+  double bus_drop_p;    /* EMU_F_BUS_DROP: probability a Dynamixel packet is lost */
+  double bus_corrupt_p; /* EMU_F_BUS_CORRUPT: probability a status packet is damaged */
+  bool bus_truncate;    /* ... truncated (else: a CRC error) */
   bool host_closed; /* EMU_F_HOST_CLOSED: CDC writes refused */
   bool rx_mark;        /* host bytes arrived since the last goal write, first at rx_mark_us */
   uint64_t rx_mark_us;
@@ -104,6 +102,13 @@ typedef struct {
   /* the tester's hands (emu_build.c): plant states held at a value until a time */
   struct { int idx; double value; uint64_t until_us; } hold[EMU_HOLD_CAP];
   int n_hold;
+  uint8_t nv[EMU_NV_SIZE]; /* EEPROM emulation (hal_nv_*): the cells' latest values */
+  bool nv_written[EMU_NV_SIZE]; /* the cell has an entry in the page (else: a stale read) */
+  uint8_t nv_stale;        /* drv_eeprom_read_byte's uninitialised read_value slot */
+  uint32_t nv_page_used;   /* entries of the valid page in use */
+  bool hung;               /* EMU_F_HANG: the CPU spins in a fault handler, no poll runs */
+  bool iwdg_on;            /* the STM32 IWDG (hal_watchdog_start; only a reset stops it) */
+  uint64_t iwdg_timeout_us, iwdg_last_us;
   char nv_path[1024];      /* its file (emu_nv_file), "" = RAM only */
 } emu_world_t;
 
@@ -122,6 +127,7 @@ static inline uint32_t emu_ct_get(const uint8_t *t, uint16_t addr, int len) {
 
 /* emu_world.c */
 void emu_advance_to(uint64_t t_us);
+void emu_board_reset(void); /* the IWDG fired: reboot the OpenCR (setup, balbot_init) */
 /* emu_rng.c */
 void emu_rng_seed(emu_rng_t *r, uint64_t seed);
 uint64_t emu_rng_next(emu_rng_t *r);
@@ -130,6 +136,10 @@ double emu_rng_normal(emu_rng_t *r);
 /* emu_servos.c */
 void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg);
 int emu_servo_for(int role); /* the servo answering the firmware's packets for a role, -1 */
+bool emu_servo_hears(int role); /* answers the firmware's packets */
+void emu_servos_heard(void);    /* every servo that hears gets a packet now (broadcast) */
+void emu_servo_bus_watchdog(int role, uint64_t t_us); /* trips it after its timeout */
+void emu_servo_reboot(int role); /* RAM area back to its defaults, EEPROM kept */
 int32_t emu_ct_get_s32(const emu_servo_t *s, uint16_t addr);
 void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v);
 /* emu_usb.c */

@@ -7,9 +7,8 @@
 
 /* Baud Rate (8) index of a bit rate; 0xFF if the servo has none. */
 static uint8_t baud_index(uint32_t baud) {
-  static const uint32_t rates[8] = {9600, 57600, 115200, 1000000, 2000000, 3000000, 4000000,
-                                    4500000};
-  for (uint8_t i = 0; i < 8; i++)
+  static const uint32_t rates[XM430_BAUD_RATE_COUNT] = XM430_BAUD_RATES;
+  for (uint8_t i = 0; i < XM430_BAUD_RATE_COUNT; i++)
     if (rates[i] == baud) return i;
   return 0xFF;
 }
@@ -25,21 +24,33 @@ void emu_ct_set_s32(emu_servo_t *s, uint16_t addr, int32_t v) {
 void emu_servo_reset(emu_servo_t *s, uint8_t id, bool wheel, const emu_config_t *cfg) {
   memset(s, 0, sizeof *s);
   uint8_t *t = s->ct;
-  emu_ct_put(t, CT_MODEL_NUMBER, 1020, 2); /* XM430-W350 */
-  emu_ct_put(t, CT_FIRMWARE_VERSION, 46, 1);
-  emu_ct_put(t, CT_ID, id, 1);
-  emu_ct_put(t, CT_BAUD_RATE, baud_index(cfg->dxl_baud), 1);
-  emu_ct_put(t, CT_RETURN_DELAY, cfg->return_delay, 1);
-  emu_ct_put(t, CT_OPERATING_MODE, wheel ? 1 : 3, 1); /* velocity / position */
-  emu_ct_put(t, CT_TEMPERATURE_LIMIT, 80, 1);
-  emu_ct_put(t, CT_MAX_VOLTAGE, 160, 2);
-  emu_ct_put(t, CT_MIN_VOLTAGE, 95, 2);
-  emu_ct_put(t, CT_PWM_LIMIT, 885, 2);
-  emu_ct_put(t, CT_VELOCITY_LIMIT, (uint32_t)cfg->velocity_limit, 4);
-  emu_ct_put(t, CT_MAX_POSITION, 4095, 4);
-  emu_ct_put(t, CT_MIN_POSITION, 0, 4);
-  emu_ct_put(t, CT_STATUS_RETURN_LEVEL, 2, 1);
-  emu_ct_put(t, CT_PRESENT_TEMPERATURE, 32, 1);
+  /* the e-manual's initial values (codegen/xm430.toml) where the emulator uses them */
+#define CT_PUT(name, v) emu_ct_put(t, XM430_ADDR_##name, (uint32_t)(v), XM430_SIZE_##name)
+#define CT_DEFAULT(name) CT_PUT(name, XM430_DEFAULT_##name)
+  CT_DEFAULT(MODEL_NUMBER); /* XM430-W350 */
+  CT_PUT(FIRMWARE_VERSION, 46);
+  CT_PUT(ID, id);
+  CT_PUT(BAUD_RATE, baud_index(cfg->dxl_baud));
+  CT_PUT(RETURN_DELAY_TIME, cfg->return_delay);
+  CT_PUT(OPERATING_MODE, wheel ? XM430_OPERATING_MODE_VELOCITY : XM430_OPERATING_MODE_POSITION);
+  CT_DEFAULT(TEMPERATURE_LIMIT);
+  CT_DEFAULT(MAX_VOLTAGE_LIMIT);
+  CT_DEFAULT(MIN_VOLTAGE_LIMIT);
+  CT_DEFAULT(PWM_LIMIT);
+  CT_PUT(VELOCITY_LIMIT, cfg->velocity_limit);
+  CT_DEFAULT(MAX_POSITION_LIMIT);
+  CT_DEFAULT(MIN_POSITION_LIMIT);
+  CT_DEFAULT(STATUS_RETURN_LEVEL);
+  /* RAM items set-up writes (the defaults a power-up or Reboot brings back) */
+  CT_DEFAULT(VELOCITY_I_GAIN);
+  CT_DEFAULT(VELOCITY_P_GAIN);
+  CT_DEFAULT(PROFILE_ACCELERATION);
+  CT_DEFAULT(PROFILE_VELOCITY);
+  CT_DEFAULT(BUS_WATCHDOG);
+  CT_DEFAULT(TORQUE_ENABLE);
+  CT_PUT(PRESENT_TEMPERATURE, 32);
+#undef CT_DEFAULT
+#undef CT_PUT
   s->present = true;
 }
 
@@ -68,9 +79,57 @@ int emu_servo_for(int role) {
   int found = -1;
   for (int j = 0; j < EMU_NUM_SERVOS; j++) {
     const emu_servo_t *s = &emu_w.servo[j];
-    if (!s->present || s->ct[CT_ID] != id || s->ct[CT_BAUD_RATE] != baud) continue;
+    if (!s->present || s->ct[XM430_ADDR_ID] != id || s->ct[XM430_ADDR_BAUD_RATE] != baud) continue;
     if (found >= 0) return -1;
     found = j;
   }
   return found;
+}
+
+/* A broadcast (a sync read or write): every servo on the bus at its baud receives it,
+ * whatever its ID, and that restarts its Bus Watchdog (XM430 e-manual, Bus Watchdog). */
+void emu_servos_heard(void) {
+  const uint8_t baud = baud_index(emu_w.cfg.dxl_baud);
+  for (int j = 0; j < EMU_NUM_SERVOS; j++) {
+    emu_servo_t *s = &emu_w.servo[j];
+    if (s->present && s->ct[XM430_ADDR_BAUD_RATE] == baud) s->last_rx_us = emu_w.now_us;
+  }
+}
+
+/* XM430 e-manual, Bus Watchdog (98): with a value of 1..127 (x 20 ms), a servo that receives
+ * no instruction packet for that long stops (velocity mode: Goal Velocity 0; position mode:
+ * it holds where it is), sets the item to 0xFF (-1, Bus Watchdog Error) and refuses goal
+ * writes until 0 is written. */
+void emu_servo_bus_watchdog(int role, uint64_t t_us) {
+  emu_servo_t *s = &emu_w.servo[role];
+  const uint8_t wd = s->ct[XM430_ADDR_BUS_WATCHDOG];
+  if (wd == 0u || wd > 127u || !s->present || t_us < s->last_rx_us ||
+      t_us - s->last_rx_us <= (uint64_t)wd * 20000u)
+    return;
+  s->ct[XM430_ADDR_BUS_WATCHDOG] = 0xFFu;
+  if (role < 2) emu_ct_set_s32(s, XM430_ADDR_GOAL_VELOCITY, 0);
+  else emu_ct_set_s32(s, XM430_ADDR_GOAL_POSITION, emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION));
+  emu_w.stats.bus_watchdog_trips++;
+}
+
+/* Role `role`'s packets are answered: some servo has its ID at the bus baud (emu_servo_for). */
+bool emu_servo_hears(int role) { return emu_servo_for(role) >= 0; }
+
+/* XM430 e-manual, Control Table: a power-up (a brownout) or a Reboot instruction brings the
+ * RAM area (64 and above) back to its initial values: torque off, Velocity P/I 100/1920,
+ * profiles 0, Bus Watchdog 0, Hardware Error Status cleared; the EEPROM area (below 64)
+ * keeps what was written. (The servo's boot time is not modelled: it answers at once.) */
+void emu_servo_reboot(int role) {
+  emu_world_t *w = &emu_w;
+  if (role < 0 || role >= EMU_NUM_SERVOS) return;
+  emu_servo_t *s = &w->servo[role];
+  uint8_t eeprom[XM430_EEPROM_END];
+  memcpy(eeprom, s->ct, sizeof eeprom);
+  const bool present = s->present;
+  emu_servo_reset(s, w->cfg.dxl_id[role], role < 2, &w->cfg);
+  memcpy(s->ct, eeprom, sizeof eeprom);
+  s->present = present;
+  /* the goal position starts at the present one (as hil/dxl_servo.py's reboot) */
+  emu_ct_set_s32(s, XM430_ADDR_GOAL_POSITION, emu_ct_get_s32(s, XM430_ADDR_PRESENT_POSITION));
+  w->stats.servo_reboots++;
 }

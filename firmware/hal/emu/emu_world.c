@@ -36,17 +36,17 @@ static void sample_sensors(void) {
     /* a servo mounted the other way round / a horn a spline off (emu_build.c; 1 and 0
      * built right) */
     const double sg = w->mount_sign[i], ofs = w->mount_ofs[i];
-    emu_ct_set_s32(s, CT_PRESENT_VELOCITY, round_s32(sg * vals[i][0]));
-    emu_ct_set_s32(s, CT_PRESENT_POSITION, round_s32(sg * vals[i][1] + ofs));
-    emu_ct_put(s->ct, CT_PRESENT_INPUT_VOLTAGE, (uint32_t)lround(w->supply_v * 10.0), 2);
-    emu_ct_put(s->ct, CT_REALTIME_TICK, (uint32_t)((w->t_x / 1000u) % 32768u), 2);
+    emu_ct_set_s32(s, XM430_ADDR_PRESENT_VELOCITY, round_s32(sg * vals[i][0]));
+    emu_ct_set_s32(s, XM430_ADDR_PRESENT_POSITION, round_s32(sg * vals[i][1] + ofs));
+    emu_ct_put(s->ct, XM430_ADDR_PRESENT_INPUT_VOLTAGE, (uint32_t)lround(w->supply_v * 10.0), 2);
+    emu_ct_put(s->ct, XM430_ADDR_REALTIME_TICK, (uint32_t)((w->t_x / 1000u) % 32768u), 2);
   }
   w->sample_t_us = w->t_x;
 }
 
 /* The wheel servo drives only when its torque is on and it is powered and healthy. */
 static double wheel_drive(const emu_servo_t *s) {
-  return (s->present && !s->ct[CT_HARDWARE_ERROR] && s->ct[CT_TORQUE_ENABLE]) ? 1.0 : 0.0;
+  return (s->present && !s->ct[XM430_ADDR_HARDWARE_ERROR_STATUS] && s->ct[XM430_ADDR_TORQUE_ENABLE]) ? 1.0 : 0.0;
 }
 
 /* A fallen robot lies on the floor instead of swinging round its axle (inelastic stop). */
@@ -66,11 +66,13 @@ static void plant_step(void) {
   /* goals whose actuation time has come (queued by hal_motors_write) */
   while (w->pend_len > 0 && w->pend[w->pend_head].t_apply <= w->t_x) {
     const emu_pending_t *p = &w->pend[w->pend_head];
-    for (int i = 0; i < 2; i++) {
-      if (p->reached & (1u << i))
-        emu_ct_set_s32(&w->servo[p->to[i]], CT_GOAL_VELOCITY, p->wheel[i]);
-      if (p->reached & (1u << (2 + i)))
-        emu_ct_set_s32(&w->servo[p->to[2 + i]], CT_GOAL_POSITION, p->knee[i]);
+    for (int i = 0; i < 2; i++) { /* the servo that heard it (by ID); one whose Bus Watchdog
+                                   * tripped refuses goals */
+      if ((p->reached & (1u << i)) && w->servo[p->to[i]].ct[XM430_ADDR_BUS_WATCHDOG] != 0xFFu)
+        emu_ct_set_s32(&w->servo[p->to[i]], XM430_ADDR_GOAL_VELOCITY, p->wheel[i]);
+      if ((p->reached & (1u << (2 + i))) &&
+          w->servo[p->to[2 + i]].ct[XM430_ADDR_BUS_WATCHDOG] != 0xFFu)
+        emu_ct_set_s32(&w->servo[p->to[2 + i]], XM430_ADDR_GOAL_POSITION, p->knee[i]);
     }
     w->stats.last_goal_apply_us = w->t_x;
     if (p->after_rx) {
@@ -81,9 +83,10 @@ static void plant_step(void) {
     w->pend_len--;
   }
   emu_apply_due_events();
+  for (int i = 0; i < EMU_NUM_SERVOS; i++) emu_servo_bus_watchdog(i, w->t_x);
   for (int i = 0; i < 2; i++) {
-    w->u[i] = w->mount_sign[i] * (double)emu_ct_get_s32(&w->servo[i], CT_GOAL_VELOCITY);
-    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], CT_GOAL_POSITION) -
+    w->u[i] = w->mount_sign[i] * (double)emu_ct_get_s32(&w->servo[i], XM430_ADDR_GOAL_VELOCITY);
+    w->u[2 + i] = (double)emu_ct_get_s32(&w->servo[2 + i], XM430_ADDR_GOAL_POSITION) -
                   w->mount_ofs[2 + i];
   }
   w->d[2] = (w->t_x < w->push_until_us) ? w->push_force : 0.0;
@@ -134,6 +137,7 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
   emu_rng_seed(&w->rng_imu, cfg->seed);
   emu_rng_seed(&w->rng_link, cfg->seed ^ 0x6C696E6B6C696E6Bull);
   emu_rng_seed(&w->rng_walk, cfg->seed ^ 0x77616C6B77616C6Bull); /* "walkwalk" */
+  emu_rng_seed(&w->rng_bus, cfg->seed ^ 0x6275736275736275ull);  /* "busbusbu" */
   w->imu_noise_scale = 1.0;
   w->battery_v = cfg->battery_v;
   w->rx = (emu_fifo_t){.buf = w->rx_buf, .cap = sizeof w->rx_buf};
@@ -144,7 +148,10 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
     w->mount_sign[i] = 1.0;
   }
   w->next_record_us = cfg->record_every_us;
-  memset(w->nv, 0xFF, sizeof w->nv); /* erased */
+  memset(w->nv, 0xFF, sizeof w->nv); /* a fresh board: no cell written */
+  memset(w->nv_written, 0, sizeof w->nv_written);
+  w->nv_stale = (uint8_t)((cfg->seed * 0x9E3779B97F4A7C15ull) >> 56); /* whatever was there */
+  w->nv_page_used = 0;
   memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
   w->next_imu_us = emu_plant_imu_period_us;
   w->d[5] = w->battery_v;
@@ -156,6 +163,8 @@ int emu_init(const emu_config_t *cfg, const double *x0) {
 int emu_nv_file(const char *path) {
   emu_world_t *w = &emu_w;
   memset(w->nv, 0xFF, sizeof w->nv);
+  memset(w->nv_written, 0, sizeof w->nv_written);
+  w->nv_page_used = 0;
   w->nv_path[0] = '\0';
   if (path == NULL || path[0] == '\0') return 0;
   if (strlen(path) >= sizeof w->nv_path) return -1;
@@ -165,6 +174,10 @@ int emu_nv_file(const char *path) {
     const int bad = ferror(f);
     fclose(f);
     if (bad) return -1;
+    /* a stored image: every cell has its entry (the page is compacted, as after a
+     * transfer) */
+    memset(w->nv_written, 1, sizeof w->nv_written);
+    w->nv_page_used = EMU_NV_SIZE;
   }
   strcpy(w->nv_path, path);
   return 0;
@@ -180,12 +193,40 @@ void emu_boot(void) {
   balbot_init();
 }
 
+/* The IWDG fired: the OpenCR resets. setup() runs again: the DynamixelSDK's port handler
+ * switches the bus power off and on (the servos power-cycle: RAM items back to their
+ * defaults, torque off; the EEPROM area kept, here re-made from the configuration), the USB
+ * CDC re-enumerates (both rings empty), cIMU calibrates again, then balbot_init. */
+void emu_board_reset(void) {
+  emu_world_t *w = &emu_w;
+  w->hung = false;
+  w->iwdg_on = false;
+  w->stats.board_resets++;
+  for (int i = 0; i < EMU_NUM_SERVOS; i++) {
+    const bool present = w->servo[i].present;
+    emu_servo_reset(&w->servo[i], w->cfg.dxl_id[i], i < 2, &w->cfg);
+    w->servo[i].present = present;
+  }
+  w->pend_len = 0;
+  w->rx.len = w->rx.head = 0;
+  w->tx.len = w->tx.head = 0;
+  w->imu_ready = false;
+  memcpy(w->cimu, emu_plant_cimu_boot, sizeof(double) * (size_t)emu_plant_ncimu);
+  emu_boot();
+}
+
 uint64_t emu_run_until(uint64_t t_us) {
   emu_world_t *w = &emu_w;
   const uint64_t q = w->cfg.poll_us;
   while (w->now_us < t_us) {
-    balbot_poll();
-    w->stats.polls++;
+    if (w->iwdg_on && w->now_us - w->iwdg_last_us >= w->iwdg_timeout_us) {
+      emu_board_reset();
+      continue;
+    }
+    if (!w->hung) { /* a hung CPU runs no loop (HardFault_Handler spins: stm32f7xx_it.c) */
+      balbot_poll();
+      w->stats.polls++;
+    }
     /* a poll costs no simulated time unless the HAL spent some on the bus; either way the
      * next poll is at the next quantum boundary, so the schedule is independent of how the
      * caller chunks its run_until calls */

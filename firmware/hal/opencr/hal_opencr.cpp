@@ -19,8 +19,10 @@
  * (11 + READ_LEN) * 4 bytes * 10 bit times + 2 * LATENCY_TIMER + 2 ms, counted in millis().
  * LATENCY_TIMER is 4 ms in the ROBOTIS copies checked (OpenCR libraries/DynamixelSDK and
  * DynamixelSDK c++/src port_handler_arduino.cpp): ~11 ms at 1 Mbit/s; a port handler with
- * 16 ms (seen in other copies of that file) makes it ~35 ms. Check the installed SDK; the
- * core's read back-off (balbot.c read_motors) keeps the loop rate either way.
+ * 16 ms (seen in other copies of that file) makes it ~35 ms. So right after syncReadTx the
+ * timeout is set again, to HAL_MOTORS_READ_TIMEOUT_MS (setPacketTimeout(double msec): the
+ * USB latency timer is no part of the OpenCR's UART): a silent servo costs 2-3 ms, within
+ * one control period. The core's read back-off (balbot.c read_motors) keeps the rate too.
  * Parameters: hal_nv_* on the core's EEPROM library (param_store.c writes only on a host
  * command in mode idle).
  * Host: USB CDC. Reads through `Serial`; writes through the core's public, non-blocking
@@ -37,27 +39,34 @@
 #include <string.h>
 
 #include "balbot_config.h"
+#include "balbot_proto.h"
+#include "balbot_xm430.h"
 #include "hal.h"
 #include "hal_opencr.h"
 
 extern "C" {
 #include <usbd_cdc_interface.h> /* a C header without extern "C" of its own */
 }
+#include <wdg.h> /* the core's IWDG driver (variants/OpenCR/hw/driver/wdg.c) */
 
 namespace {
 
-/* XM430 control table, Protocol 2.0 */
-const uint16_t ADDR_RETURN_DELAY = 9;
-const uint16_t ADDR_OPERATING_MODE = 11;
-const uint16_t ADDR_TORQUE_ENABLE = 64;
-const uint16_t ADDR_VELOCITY_I_GAIN = 76; /* RAM, 2 bytes */
-const uint16_t ADDR_VELOCITY_P_GAIN = 78; /* RAM, 2 bytes */
-const uint16_t ADDR_GOAL_VELOCITY = 104;
-const uint16_t ADDR_GOAL_POSITION = 116;
-const uint16_t ADDR_PRESENT_VELOCITY = 128; /* 4 bytes, then present position at 132 */
-const uint16_t READ_LEN = 8;
-const uint8_t MODE_VELOCITY = 1;
-const uint8_t MODE_POSITION = 3;
+/* XM430 control table, Protocol 2.0: balbot_xm430.h, generated from codegen/xm430.toml */
+const uint16_t ADDR_RETURN_DELAY = XM430_ADDR_RETURN_DELAY_TIME;
+const uint16_t ADDR_OPERATING_MODE = XM430_ADDR_OPERATING_MODE;
+const uint16_t ADDR_TORQUE_ENABLE = XM430_ADDR_TORQUE_ENABLE;
+const uint16_t ADDR_VELOCITY_I_GAIN = XM430_ADDR_VELOCITY_I_GAIN; /* RAM, 2 bytes */
+const uint16_t ADDR_VELOCITY_P_GAIN = XM430_ADDR_VELOCITY_P_GAIN; /* RAM, 2 bytes */
+const uint16_t ADDR_GOAL_VELOCITY = XM430_ADDR_GOAL_VELOCITY;
+const uint16_t ADDR_GOAL_POSITION = XM430_ADDR_GOAL_POSITION;
+const uint16_t ADDR_PRESENT_VELOCITY = XM430_ADDR_PRESENT_VELOCITY; /* then present position */
+const uint16_t READ_LEN = XM430_SIZE_PRESENT_VELOCITY + XM430_SIZE_PRESENT_POSITION;
+/* one sync read covers present velocity and present position (C++98: no static_assert) */
+typedef char present_fields_adjacent[XM430_ADDR_PRESENT_POSITION == XM430_ADDR_PRESENT_VELOCITY +
+                                                                   XM430_SIZE_PRESENT_VELOCITY
+                                         ? 1 : -1];
+const uint8_t MODE_VELOCITY = XM430_OPERATING_MODE_VELOCITY;
+const uint8_t MODE_POSITION = XM430_OPERATING_MODE_POSITION;
 
 /* IMU freshness (see the top of this file). update() computes at 2 * control rate. */
 const uint32_t IMU_STALE_MS = 20;        /* 40 IMU samples (begin(2 * rate)) at 200 Hz */
@@ -130,13 +139,9 @@ void balbot_opencr_setup(void) {
     packet->write1ByteTxRx(port, IDS[i], ADDR_TORQUE_ENABLE, 0, &err);
     set_eeprom1(IDS[i], ADDR_RETURN_DELAY, BALBOT_DXL_RETURN_DELAY);
     set_eeprom1(IDS[i], ADDR_OPERATING_MODE, i < 2 ? MODE_VELOCITY : MODE_POSITION);
-    if (i < 2) { /* the wheels' velocity PI (RAM: back to defaults at every servo power-up) */
-      packet->write2ByteTxRx(port, IDS[i], ADDR_VELOCITY_P_GAIN, BALBOT_DXL_VELOCITY_P_GAIN,
-                             &err);
-      packet->write2ByteTxRx(port, IDS[i], ADDR_VELOCITY_I_GAIN, BALBOT_DXL_VELOCITY_I_GAIN,
-                             &err);
-    }
   }
+  /* the checks and the RAM items (the wheels' gains, the knees' profiles): hal_motors_setup,
+   * which balbot_init runs (and the core again after a servo rebooted) */
 }
 
 void balbot_opencr_update(void) {
@@ -187,6 +192,7 @@ bool hal_motors_read(hal_motors_t *out) {
   if (packet->syncReadTx(port, ADDR_PRESENT_VELOCITY, READ_LEN, ids, HAL_NUM_MOTORS) !=
       COMM_SUCCESS)
     return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS); /* see the top of this file */
   for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
     uint8_t data[READ_LEN];
     uint8_t err = 0;
@@ -210,6 +216,45 @@ bool hal_motors_write(const int32_t wheel_goal_velocity[2], const int32_t knee_g
   return w && k;
 }
 
+/* A Sync Read of Torque Enable (1 byte) of a pair: the check that a torque sync write
+ * arrived. */
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
+  *on = 0;
+  if (!bus_ok) return false;
+  const int first = knees ? HAL_KNEE_L : HAL_WHEEL_L;
+  uint8_t ids[2] = {IDS[first], IDS[first + 1]};
+  if (packet->syncReadTx(port, XM430_ADDR_TORQUE_ENABLE, 1, ids, 2) != COMM_SUCCESS) return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS);
+  for (int i = first; i < first + 2; ++i) {
+    uint8_t data = 0, err = 0;
+    if (packet->readRx(port, IDS[i], 1, &data, &err) != COMM_SUCCESS) return false; /* as above */
+    if (data != 0) *on = (uint8_t)(*on | (1u << i));
+  }
+  return true;
+}
+
+/* wdg_setup(reload): prescaler 32 on the 32 kHz LSI, 1 ms a tick, 12-bit reload; starts it. */
+void hal_watchdog_start(uint32_t timeout_ms) {
+  (void)wdg_setup(timeout_ms > 4095u ? 4095u : timeout_ms);
+}
+
+void hal_watchdog_refresh(void) { (void)wdg_refresh(); }
+
+bool hal_motors_bus_watchdog(uint8_t units_20ms) {
+  if (!bus_ok) return false;
+  bool ok = true;
+  for (int i = 0; i < 2; ++i) { /* 0 first: clears a tripped one (Bus Watchdog Error) */
+    uint8_t err = 0;
+    ok = packet->write1ByteTxRx(port, IDS[i], XM430_ADDR_BUS_WATCHDOG, 0, &err) == COMM_SUCCESS &&
+         ok;
+    err = 0;
+    ok = packet->write1ByteTxRx(port, IDS[i], XM430_ADDR_BUS_WATCHDOG, units_20ms, &err) ==
+             COMM_SUCCESS &&
+         err == 0 && ok;
+  }
+  return ok;
+}
+
 bool hal_motors_torque(bool wheels_on, bool knees_on) {
   if (!bus_ok) return false;
   uint8_t param[HAL_NUM_MOTORS * 2];
@@ -218,6 +263,87 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) {
     param[2 * i + 1] = (i < 2 ? wheels_on : knees_on) ? 1 : 0;
   }
   return packet->syncWriteTxOnly(port, ADDR_TORQUE_ENABLE, 1, param, sizeof param) == COMM_SUCCESS;
+}
+
+/* What set-up writes into RAM, as the contiguous bytes at addr: the wheels' Velocity I, P
+ * gains (76, 78), the knees' Profile Acceleration, Velocity (108, 112). */
+static int setup_ram(int i, uint16_t *addr, uint8_t *bytes) {
+  if (i < 2) {
+    *addr = XM430_ADDR_VELOCITY_I_GAIN;
+    bytes[0] = (uint8_t)BALBOT_DXL_VELOCITY_I_GAIN;
+    bytes[1] = (uint8_t)(BALBOT_DXL_VELOCITY_I_GAIN >> 8);
+    bytes[2] = (uint8_t)BALBOT_DXL_VELOCITY_P_GAIN;
+    bytes[3] = (uint8_t)(BALBOT_DXL_VELOCITY_P_GAIN >> 8);
+    return 4;
+  }
+  *addr = XM430_ADDR_PROFILE_ACCELERATION;
+  put32(bytes, BALBOT_DXL_KNEE_PROFILE_ACCELERATION);
+  put32(bytes + 4, BALBOT_DXL_KNEE_PROFILE_VELOCITY);
+  return 8;
+}
+
+uint8_t hal_motors_setup(int *motor) {
+  *motor = 0;
+  if (!bus_ok) return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) {
+    *motor = i;
+    const uint8_t id = IDS[i];
+    uint16_t model = 0;
+    uint8_t err = 0, fw = 0, modes[2] = {0, 0}, lim[12], have[8];
+    if (packet->ping(port, id, &model, &err) != COMM_SUCCESS ||
+        packet->read1ByteTxRx(port, id, XM430_ADDR_FIRMWARE_VERSION, &fw, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (model != XM430_DEFAULT_MODEL_NUMBER) return BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL;
+    if (fw < HAL_XM430_MIN_FIRMWARE) return BALBOT_PROTO_SERVO_SETUP_OLD_FIRMWARE;
+    const uint8_t mode = i < 2 ? MODE_VELOCITY : MODE_POSITION;
+    if (packet->write1ByteTxRx(port, id, ADDR_TORQUE_ENABLE, 0, &err) != COMM_SUCCESS ||
+        !set_eeprom1(id, ADDR_OPERATING_MODE, mode) ||
+        packet->readTxRx(port, id, XM430_ADDR_DRIVE_MODE, 2, modes, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (modes[1] != mode) return BALBOT_PROTO_SERVO_SETUP_WRONG_MODE;
+    if (modes[0] != 0u) return BALBOT_PROTO_SERVO_SETUP_WRONG_DRIVE_MODE;
+    /* Velocity Limit (44), Max (48) and Min (52) Position Limit */
+    if (packet->readTxRx(port, id, XM430_ADDR_VELOCITY_LIMIT, sizeof lim, lim, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (get32(lim) < (i < 2 ? BALBOT_WHEEL_GOAL_LIMIT : BALBOT_DXL_KNEE_PROFILE_VELOCITY))
+      return BALBOT_PROTO_SERVO_SETUP_VELOCITY_LIMIT_LOW;
+    if (i >= 2 && (get32(lim + 8) > BALBOT_KNEE_GOAL_MIN || get32(lim + 4) < BALBOT_KNEE_GOAL_MAX))
+      return BALBOT_PROTO_SERVO_SETUP_POSITION_LIMITS;
+    uint16_t addr = 0;
+    uint8_t want[8];
+    const int n = setup_ram(i, &addr, want);
+    if (packet->writeTxRx(port, id, addr, (uint16_t)n, want, &err) != COMM_SUCCESS ||
+        packet->readTxRx(port, id, addr, (uint16_t)n, have, &err) != COMM_SUCCESS)
+      return BALBOT_PROTO_SERVO_SETUP_NO_ANSWER;
+    if (memcmp(have, want, (size_t)n) != 0) return BALBOT_PROTO_SERVO_SETUP_NOT_VERIFIED;
+  }
+  *motor = -1;
+  return BALBOT_PROTO_SERVO_SETUP_OK;
+}
+
+bool hal_motors_reboot(int motor) {
+  if (!bus_ok || motor < 0 || motor >= HAL_NUM_MOTORS) return false;
+  uint8_t err = 0;
+  return packet->reboot(port, IDS[motor], &err) == COMM_SUCCESS;
+}
+
+/* A Sync Read of the set-up RAM items of a pair: a servo that rebooted has the defaults. */
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  *lost = 0;
+  if (!bus_ok) return false;
+  const int first = knees ? HAL_KNEE_L : HAL_WHEEL_L;
+  uint16_t addr = 0;
+  uint8_t want[8];
+  const int n = setup_ram(first, &addr, want);
+  uint8_t ids[2] = {IDS[first], IDS[first + 1]};
+  if (packet->syncReadTx(port, addr, (uint16_t)n, ids, 2) != COMM_SUCCESS) return false;
+  port->setPacketTimeout((double)HAL_MOTORS_READ_TIMEOUT_MS);
+  for (int i = first; i < first + 2; ++i) {
+    uint8_t have[8], err = 0;
+    if (packet->readRx(port, IDS[i], (uint16_t)n, have, &err) != COMM_SUCCESS) return false;
+    if (memcmp(have, want, (size_t)n) != 0) *lost = (uint8_t)(*lost | (1u << i));
+  }
+  return true;
 }
 
 size_t hal_serial_read(uint8_t *buf, size_t max) {
@@ -235,8 +361,10 @@ size_t hal_serial_write(const uint8_t *buf, size_t len) {
 
 float hal_battery_voltage(void) { return getPowerInVoltage(); }
 
-/* The core's EEPROM library: 4 KB of flash emulation (variants/OpenCR/hw/driver/drv_eeprom.c);
- * update() writes only the bytes that differ (each write may erase/copy a flash page). */
+/* The core's EEPROM library: 4 KB of flash emulation (variants/OpenCR/hw/driver/drv_eeprom.c).
+ * write(), not update(): update() compares with read(), which for a never-written cell
+ * returns an uninitialised stack byte, so it may skip a cell that was never written;
+ * param_store.c writes only the bytes that differ when the stored table is valid. */
 size_t hal_nv_size(void) { return EEPROM.length(); }
 
 bool hal_nv_read(size_t offset, uint8_t *buf, size_t len) {
@@ -249,7 +377,7 @@ bool hal_nv_read(size_t offset, uint8_t *buf, size_t len) {
 bool hal_nv_write(size_t offset, const uint8_t *buf, size_t len) {
   const size_t n = EEPROM.length();
   if (offset > n || len > n - offset) return false;
-  for (size_t i = 0; i < len; ++i) EEPROM.update((int)(offset + i), buf[i]);
+  for (size_t i = 0; i < len; ++i) EEPROM.write((int)(offset + i), buf[i]);
   return true; /* the core reads the table back to check it */
 }
 

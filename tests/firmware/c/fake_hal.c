@@ -70,6 +70,11 @@ bool hal_imu_read(hal_imu_t *out) {
 bool hal_motors_read(hal_motors_t *out) {
   fake.motor_reads++;
   *out = fake.motors;
+  for (int i = 0; i < HAL_NUM_MOTORS; ++i) /* as hal_opencr: only the servos that answered */
+    if (!((fake.motors.ok_mask >> i) & 1u)) {
+      out->present_velocity[i] = out->present_position[i] = 0;
+      out->hw_error[i] = 0;
+    }
   const bool all = (fake.motors.ok_mask & 0x0Fu) == 0x0Fu;
   if (!all) fake.now_us += fake.failed_read_cost_us;
   return all;
@@ -84,6 +89,47 @@ bool hal_motors_write(const int32_t wheel[2], const int32_t knee[2]) {
     if (!fake.wheels_on && a > fake.max_abs_wheel_goal_while_off)
       fake.max_abs_wheel_goal_while_off = a;
   }
+  return true;
+}
+
+void hal_watchdog_start(uint32_t timeout_ms) { fake.iwdg_timeout_ms = timeout_ms; }
+void hal_watchdog_refresh(void) { fake.iwdg_refreshes++; }
+
+bool hal_motors_bus_watchdog(uint8_t units_20ms) {
+  fake.bus_watchdog = units_20ms;
+  fake.bus_watchdog_writes++;
+  return true;
+}
+
+uint8_t hal_motors_setup(int *motor) {
+  fake.setup_calls++;
+  *motor = fake.setup_result ? fake.setup_motor : -1;
+  if (fake.setup_result == 0) fake.setup_lost = 0; /* set-up re-wrote them */
+  return fake.setup_result;
+}
+
+bool hal_motors_reboot(int motor) {
+  fake.reboots++;
+  fake.motors.hw_error[motor] = 0; /* a Reboot clears the latched Hardware Error Status */
+  fake.setup_lost |= (uint8_t)(1u << motor);
+  fake.wheels_on = fake.knees_on = false;
+  return true;
+}
+
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  fake.setup_reads++;
+  *lost = (uint8_t)(fake.setup_lost & (knees ? 0x0Cu : 0x03u));
+  return true;
+}
+
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
+  fake.torque_reads++;
+  if (fake.torque_read_fails > 0) {
+    fake.torque_read_fails--;
+    *on = 0;
+    return false;
+  }
+  *on = knees ? (fake.knees_on ? 0x0Cu : 0u) : (fake.wheels_on ? 0x03u : 0u);
   return true;
 }
 

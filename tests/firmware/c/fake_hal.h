@@ -23,6 +23,15 @@ typedef struct {
   size_t tx_len, tx_free;      /* tx_free: bytes the USB buffer accepts right now */
   size_t refused_writes;       /* writes refused whole (buffer full) */
   float battery_v;
+  uint32_t iwdg_timeout_ms, iwdg_refreshes; /* hal_watchdog_start / _refresh */
+  uint8_t bus_watchdog;        /* the wheels' Bus Watchdog (98) as last written */
+  uint32_t bus_watchdog_writes;
+  uint32_t torque_reads;       /* hal_motors_torque_read calls */
+  unsigned torque_read_fails;  /* the next N of them get no answer (a lost status packet) */
+  uint8_t setup_result;        /* what hal_motors_setup returns (0: ok) ... */
+  int setup_motor;             /* ... about this servo */
+  uint32_t setup_calls, setup_reads, reboots;
+  uint8_t setup_lost;          /* servos whose set-up RAM items read back as the defaults */
 } fake_hal_t;
 
 extern fake_hal_t fake;

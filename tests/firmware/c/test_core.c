@@ -196,9 +196,9 @@ static void heartbeats_keep_the_host_alive(void) {
 static void a_silent_servo_stops_safely_without_stalling_the_loop(void) {
   boot();
   arm(BALBOT_MODE_BALANCE);
-  /* each read with a silent servo waits the bus timeout: ~35 ms with a port handler whose
-   * LATENCY_TIMER is 16 ms (the worst case; ~11 ms with 4 ms), see hal_opencr.cpp */
-  fake.failed_read_cost_us = 35000u;
+  /* each read with a silent servo waits the packet timeout: HAL_MOTORS_READ_TIMEOUT_MS
+   * (2 ms), counted in millis() ticks: fires within 3 ms (hal_opencr.cpp) */
+  fake.failed_read_cost_us = 3000u;
   fake.motors.ok_mask = 0x07u;       /* right knee silent */
   const uint32_t steps0 = st->steps, reads0 = fake.motor_reads;
   run_for(2000000);
@@ -229,13 +229,35 @@ static void one_lost_status_packet_does_not_drop_the_robot(void) {
         "one lost packet raised a motor fault (faults 0x%x)", (unsigned)st->faults);
   CHECK(fake.wheels_on, "one lost packet turned the wheels off");
   CHECK(st->mode == BALBOT_MODE_BALANCE, "one lost packet left mode balance");
-  /* two in a row are a fault */
+  /* three in a row are tolerated too (BALBOT_SAFETY_MOTOR_MISSES_TOLERATED), four are a
+   * fault */
   const uint32_t reads1 = fake.motor_reads;
   fake.motors.ok_mask = 0x07u;
-  while (fake.motor_reads < reads1 + 2u) run_for(PERIOD / 5);
+  while (fake.motor_reads < reads1 + 3u) run_for(PERIOD / 5);
+  CHECK(!(st->faults & BALBOT_FAULT_MOTOR_MISSING) && fake.wheels_on,
+        "three failed reads in a row dropped the robot (faults 0x%x)", (unsigned)st->faults);
+  while (fake.motor_reads < reads1 + 4u) run_for(PERIOD / 5);
   run_for(PERIOD);
-  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "two failed reads in a row: no fault");
-  CHECK(!fake.wheels_on, "two failed reads in a row: wheels still on");
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_MISSING, "four failed reads in a row: no fault");
+  CHECK(!fake.wheels_on, "four failed reads in a row: wheels still on");
+}
+
+/* Issue 22: a knee's lost status packet does not skip the step (the wheels answered): it
+ * runs on the knee's last position, not on the empty fields of the partial read. */
+static void a_knees_lost_status_runs_the_step_on_its_last_position(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  run_for(4 * PERIOD);
+  const float knee_r = st->knee_r;
+  const uint32_t steps0 = st->steps, writes0 = fake.motor_writes, reads0 = fake.motor_reads;
+  fake.motors.ok_mask = 0x07u; /* the right knee's status is lost */
+  while (fake.motor_reads == reads0) run_for(1000u);
+  fake.motors.ok_mask = 0x0Fu;
+  CHECK(st->steps == steps0 + 1u && fake.motor_writes == writes0 + 1u, "the step was skipped");
+  CHECK(fabsf(st->knee_r - knee_r) < 1e-3f, "knee_r %g -> %g", (double)knee_r,
+        (double)st->knee_r);
+  CHECK(fake.wheels_on && !(st->faults & BALBOT_FAULT_MOTOR_MISSING), "faults 0x%x",
+        (unsigned)st->faults);
 }
 
 static void a_servo_hardware_error_stops_safely(void) {
@@ -294,6 +316,139 @@ static void the_loop_runs_at_the_control_rate(void) {
 }
 
 /* ---- modes, params, battery ------------------------------------------------------- */
+
+/* Issue 22: a hung board stops the wheels by itself. The IWDG is started at boot with a
+ * timeout above the EEPROM's ~1 s page-transfer stall and within its 12-bit 1 ms reload
+ * (wdg.c), refreshed once per control step; the wheels' Bus Watchdog is written at boot,
+ * 100 ms at most (the 150 ms stop budget), and again on arming after a servo fault. */
+static void the_watchdogs_are_started_refreshed_and_set_on_arming(void) {
+  boot();
+  CHECK(fake.iwdg_timeout_ms > 1000u && fake.iwdg_timeout_ms <= 4095u, "IWDG %u ms",
+        (unsigned)fake.iwdg_timeout_ms);
+  const uint32_t r0 = fake.iwdg_refreshes, s0 = st->steps;
+  run_for(20 * PERIOD);
+  CHECK(fake.iwdg_refreshes - r0 == st->steps - s0 && st->steps - s0 >= 19u,
+        "%u refreshes in %u steps", (unsigned)(fake.iwdg_refreshes - r0),
+        (unsigned)(st->steps - s0));
+  CHECK(fake.bus_watchdog_writes == 1u && fake.bus_watchdog >= 1u &&
+            fake.bus_watchdog * 20u <= 100u,
+        "%u writes at boot, %u x 20 ms", (unsigned)fake.bus_watchdog_writes,
+        (unsigned)fake.bus_watchdog);
+  arm(BALBOT_MODE_BALANCE);
+  run_for(20 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 1u, "re-written with the bus busy all along");
+  /* a servo fault (it may have been off the bus): re-written on the next arming */
+  fake.motors.ok_mask = 0x0Eu;
+  run_for(4 * PERIOD);
+  fake.motors.ok_mask = 0x0Fu;
+  run_for(300000); /* the read back-off ends; sensing again */
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused (faults 0x%x)",
+        (unsigned)st->faults);
+  run_for(2 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 2u, "%u writes after a servo fault",
+        (unsigned)fake.bus_watchdog_writes);
+  /* a stall in idle (an EEPROM page transfer: ~1 s without a poll), then arming */
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(4 * PERIOD);
+  fake.now_us += 1000000u;
+  run_for(300000);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused after the stall");
+  run_for(2 * PERIOD);
+  CHECK(fake.bus_watchdog_writes == 3u, "%u writes after a 1 s stall",
+        (unsigned)fake.bus_watchdog_writes);
+}
+
+/* Issue 22: torque is read back from the period after it was switched on, so a lost
+ * torque-on costs ~2 periods (read back, re-sent), not a whole verify cycle (8); a
+ * read-back that got no answer (a lost status packet) is asked again the next period. */
+static void torque_is_read_back_after_arming_and_again_after_no_answer(void) {
+  boot();
+  fake.torque_lost = 1; /* the arming torque-on never arrives */
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused (faults 0x%x)",
+        (unsigned)st->faults);
+  /* the arming step comes within one period, the read-back one period on, the re-send the
+   * period after */
+  run_for(3 * PERIOD + 1000u);
+  CHECK(fake.wheels_on && fake.knees_on, "a lost torque-on not re-sent 3 periods after arming");
+  run_for(8 * PERIOD);
+  fake.torque_read_fails = 1;
+  const uint32_t r0 = fake.torque_reads;
+  while (fake.torque_reads == r0) run_for(1000u); /* the read-back without an answer */
+  const uint64_t t_fail = fake.now_us;
+  while (fake.torque_reads == r0 + 1u) run_for(1000u);
+  CHECK(fake.now_us - t_fail <= PERIOD, "asked again %u us after no answer",
+        (unsigned)(fake.now_us - t_fail));
+}
+
+/* Issue 22: a knee that sagged while limp is not snapped back on arming: the period that
+ * switches the knees' torque on sends their present position as the goal (the Profile
+ * Velocity set at set-up then limits the way to the law's goal). */
+static void arming_starts_the_knee_goal_from_the_present_position(void) {
+  boot();
+  fake.motors.present_position[HAL_KNEE_L] = 1700; /* sagged, both inside knee_min..max */
+  fake.motors.present_position[HAL_KNEE_R] = 2600;
+  run_for(2 * PERIOD);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused (faults 0x%x)",
+        (unsigned)st->faults);
+  while (!fake.knees_on) run_for(1000u);
+  CHECK(fake.knee_goal[0] == 1700 && fake.knee_goal[1] == 2600, "first knee goals %d %d",
+        (int)fake.knee_goal[0], (int)fake.knee_goal[1]);
+}
+
+/* Issue 22: a servo that rebooted (its set-up RAM items read back as the defaults) stops
+ * the robot with servo_setup and is set up again in idle before arming is allowed. */
+static void a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again(void) {
+  boot();
+  CHECK(fake.setup_calls == 1u, "%u set-ups at boot", (unsigned)fake.setup_calls);
+  arm(BALBOT_MODE_BALANCE);
+  fake.setup_lost = 0x01u; /* the left wheel rebooted: torque off, factory gains */
+  fake.wheels_on = false;
+  run_for(10 * PERIOD);
+  CHECK(st->faults & BALBOT_FAULT_SERVO_SETUP, "no servo_setup fault");
+  CHECK(!fake.wheels_on && fake.torque_calls > 0u, "wheels on after a reboot");
+  CHECK(balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_REBOOTED &&
+            balbot_servo_setup()->id == BALBOT_DXL_ID_WHEEL_L,
+        "state %u id %u", (unsigned)balbot_servo_setup()->state,
+        (unsigned)balbot_servo_setup()->id);
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "re-armed on factory gains");
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(600000);
+  CHECK(fake.setup_calls >= 2u && balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_OK &&
+            balbot_servo_setup()->reboots == 1u,
+        "%u set-ups, state %u", (unsigned)fake.setup_calls, (unsigned)balbot_servo_setup()->state);
+  CHECK(!(st->faults & BALBOT_FAULT_SERVO_SETUP), "servo_setup still set");
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "arming refused after the new set-up");
+  /* a set-up that fails (another model on a knee's ID) refuses arming */
+  fake_reset();
+  fake.setup_result = BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL;
+  fake.setup_motor = HAL_KNEE_L;
+  balbot_init();
+  run_for(300000);
+  CHECK(!balbot_set_mode(BALBOT_MODE_BALANCE), "armed with a wrong servo");
+  CHECK(balbot_servo_setup()->id == BALBOT_DXL_ID_KNEE_L, "id %u",
+        (unsigned)balbot_servo_setup()->id);
+}
+
+/* Issue 22: a latched hardware error (overload shutdown) is cleared in idle by a Reboot
+ * of that servo, which is then set up again; never while a mode is active. */
+static void idle_reboots_a_servo_in_hardware_error_and_sets_it_up_again(void) {
+  boot();
+  arm(BALBOT_MODE_BALANCE);
+  fake.motors.hw_error[HAL_WHEEL_R] = 0x20u; /* Hardware Error Status: overload */
+  run_for(1200000);
+  CHECK(fake.reboots == 0u, "rebooted while in mode balance");
+  CHECK(st->faults & BALBOT_FAULT_MOTOR_ERROR, "no motor_error");
+  CHECK(balbot_set_mode(BALBOT_MODE_IDLE), "idle refused");
+  run_for(1200000);
+  CHECK(fake.reboots == 1u, "%u reboots in idle", (unsigned)fake.reboots);
+  CHECK(balbot_servo_setup()->state == BALBOT_PROTO_SERVO_SETUP_OK &&
+            balbot_servo_setup()->reboots == 1u && fake.setup_calls == 2u,
+        "state %u, %u set-ups", (unsigned)balbot_servo_setup()->state,
+        (unsigned)fake.setup_calls);
+  CHECK(!(st->faults & (BALBOT_FAULT_MOTOR_ERROR | BALBOT_FAULT_SERVO_SETUP)), "faults 0x%x",
+        (unsigned)st->faults);
+  CHECK(balbot_set_mode(BALBOT_MODE_BALANCE), "re-arm refused after the reboot");
+}
 
 static void idle_keeps_every_servo_limp(void) {
   boot();
@@ -861,11 +1016,17 @@ static const test_t TESTS[] = {
     T(heartbeats_keep_the_host_alive),
     T(a_silent_servo_stops_safely_without_stalling_the_loop),
     T(one_lost_status_packet_does_not_drop_the_robot),
+    T(a_knees_lost_status_runs_the_step_on_its_last_position),
     T(a_servo_hardware_error_stops_safely),
     T(an_imu_failure_turns_the_wheels_off),
     T(overruns_are_counted_and_flagged),
     T(a_late_start_runs_one_step_not_a_burst),
     T(the_loop_runs_at_the_control_rate),
+    T(the_watchdogs_are_started_refreshed_and_set_on_arming),
+    T(torque_is_read_back_after_arming_and_again_after_no_answer),
+    T(arming_starts_the_knee_goal_from_the_present_position),
+    T(a_rebooted_servo_stops_the_robot_until_idle_sets_it_up_again),
+    T(idle_reboots_a_servo_in_hardware_error_and_sets_it_up_again),
     T(idle_keeps_every_servo_limp),
     T(params_outside_their_bounds_are_refused_unchanged),
     T(low_battery_is_flagged_with_hysteresis),

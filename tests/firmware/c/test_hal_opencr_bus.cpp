@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "balbot_config.h"
+#include "balbot_proto.h"
 #include "hal.h"
 #include "hal_opencr.h"
 #include "opencr_model.h"
@@ -79,6 +80,28 @@ int main() {
   for (int i = 0; i < 4; ++i)
     CHECK(model.servo[i].eeprom_writes == 0, "ID %d: EEPROM rewritten on a second boot",
           model.servo[i].id);
+
+  /* issue 22: the checks and the RAM items are hal_motors_setup's (balbot_init runs it) */
+  int bad = 9;
+  const uint8_t verdict = hal_motors_setup(&bad);
+  CHECK(verdict == BALBOT_PROTO_SERVO_SETUP_OK && bad == -1, "set-up verdict %u servo %d",
+        (unsigned)verdict, bad);
+  for (int i = 2; i < 4; ++i)
+    CHECK(model_get(model_find(IDS[i]), 112, 4) == BALBOT_DXL_KNEE_PROFILE_VELOCITY &&
+              model_get(model_find(IDS[i]), 108, 4) == BALBOT_DXL_KNEE_PROFILE_ACCELERATION,
+          "knee %d profiles %u %u", IDS[i], (unsigned)model_get(model_find(IDS[i]), 112, 4),
+          (unsigned)model_get(model_find(IDS[i]), 108, 4));
+  /* another model on a knee's ID is named */
+  model_set(model_find(IDS[3]), 0, 2, 1030);
+  CHECK(hal_motors_setup(&bad) == BALBOT_PROTO_SERVO_SETUP_WRONG_MODEL && bad == 3,
+        "wrong model not found (servo %d)", bad);
+  model_set(model_find(IDS[3]), 0, 2, 1020);
+  /* the set-up items read back: a servo after a Reboot has its defaults */
+  uint8_t lost = 0xFF;
+  CHECK(hal_motors_setup_read(false, &lost) && lost == 0, "wheels' gains lost 0x%x", lost);
+  CHECK(hal_motors_reboot(0), "reboot failed");
+  CHECK(hal_motors_setup_read(false, &lost) && lost == 0x01u, "reboot not seen: 0x%x", lost);
+  CHECK(hal_motors_setup(&bad) == BALBOT_PROTO_SERVO_SETUP_OK, "set-up after the reboot");
 
   /* velocity gains (RAM): robot.toml values on the wheels, knees untouched (defaults) */
   CHECK(BALBOT_DXL_VELOCITY_P_GAIN != 100 && BALBOT_DXL_VELOCITY_I_GAIN != 1920,
@@ -154,16 +177,27 @@ int main() {
   CHECK(hal_serial_write(frame, 149) == 149, "149 B refused with 150 free");
   CHECK(model.now_us == t0, "a write waited %u us", (unsigned)(model.now_us - t0));
 
-  /* nonvolatile storage on the EEPROM library: bounded, and only changed bytes written */
+  /* nonvolatile storage on the EEPROM library: bounded, and every byte written (issue 22:
+   * EEPROM.update compares with a read that, for a never-written cell, is garbage) */
   CHECK(hal_nv_size() == 4096u, "nv size %u", (unsigned)hal_nv_size());
   const uint8_t table[4] = {1, 2, 3, 0xFF};
   memset(model.eeprom, 0xFF, sizeof model.eeprom);
   model.eeprom_byte_writes = 0;
   CHECK(hal_nv_write(100, table, 4), "nv write");
-  CHECK(model.eeprom_byte_writes == 3u, "%u EEPROM bytes written, 3 differ",
+  CHECK(model.eeprom_byte_writes == 4u, "%u EEPROM bytes written, 4 given",
         model.eeprom_byte_writes);
   uint8_t back[4] = {0, 0, 0, 0};
   CHECK(hal_nv_read(100, back, 4) && memcmp(back, table, 4) == 0, "nv read back");
   CHECK(!hal_nv_write(4094, table, 4) && !hal_nv_read(4097, back, 1), "out of range accepted");
+
+  /* issue 22: micros() is 32 bits (cores/arduino/wiring.c) and wraps every 2^32 us = 71.6 min;
+   * hal_time_us extends it: 2 ms before the wrap, then 5 ms later (micros() reads 2999) */
+  model.now_us = 0xFFFFFFFFull - 2000u;
+  const uint64_t before_wrap = hal_time_us();
+  model.now_us += 5000u;
+  const uint64_t after_wrap = hal_time_us();
+  CHECK(after_wrap - before_wrap == 5000u && after_wrap > 0xFFFFFFFFull,
+        "across the micros() wrap: %llu -> %llu", (unsigned long long)before_wrap,
+        (unsigned long long)after_wrap);
   return failures ? 1 : 0;
 }

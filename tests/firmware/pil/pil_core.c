@@ -40,6 +40,23 @@ bool hal_motors_torque(bool wheels_on, bool knees_on) { return wheels_on || !kne
 size_t hal_serial_read(uint8_t *buf, size_t max) { return buf && max ? 0u : 0u; }
 size_t hal_serial_write(const uint8_t *buf, size_t len) { return buf ? len : 0u; }
 float hal_battery_voltage(void) { return 12.0f; }
+void hal_watchdog_start(uint32_t timeout_ms) { (void)timeout_ms; }
+void hal_watchdog_refresh(void) {}
+bool hal_motors_bus_watchdog(uint8_t units) { return units > 0u; }
+uint8_t hal_motors_setup(int *motor) {
+  *motor = -1;
+  return 0u; /* ok */
+}
+bool hal_motors_reboot(int motor) { return motor >= 0; }
+bool hal_motors_setup_read(bool knees, uint8_t *lost) {
+  (void)knees;
+  *lost = 0u;
+  return true;
+}
+bool hal_motors_torque_read(bool knees, uint8_t *on) {
+  *on = knees ? 0x0Cu : 0x03u;
+  return true;
+}
 size_t hal_nv_size(void) { return 0u; } /* no storage: boot keeps the defaults */
 bool hal_nv_read(size_t o, uint8_t *b, size_t n) { return o && b && n && false; }
 bool hal_nv_write(size_t o, const uint8_t *b, size_t n) { return o && b && n && false; }
