@@ -349,7 +349,6 @@ static void setup_ram(int i, uint16_t *addr, uint8_t *bytes, int *n) {
 }
 
 uint8_t hal_motors_setup(int *motor) {
-  emu_world_t *w = &emu_w;
   for (int i = 0; i < HAL_NUM_MOTORS; i++) {
     *motor = i;
     const uint8_t *t = role_servo(i)->ct;

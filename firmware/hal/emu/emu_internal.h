@@ -94,7 +94,6 @@ typedef struct {
   size_t rec_head, rec_len;
   uint64_t next_record_us;
   emu_stats_t stats;
-  uint8_t nv[EMU_NV_SIZE]; /* EEPROM emulation (hal_nv_*), erased = 0xFF */
   /* built wrong on purpose (emu_build.c): by servo, its turn's sign and zero offset between
    * the plant and the control table; the board's orientation (codegen/orientation.py) */
   double mount_sign[EMU_NUM_SERVOS], mount_ofs[EMU_NUM_SERVOS];
