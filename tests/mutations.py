@@ -645,8 +645,8 @@ MUTATIONS: list[Mutation] = [
               f"{BRINGUP}[wheel-ids-swapped]"),
              "issue 20: the other wheel moving means the two wheel IDs are swapped"),
     Mutation("bringup-forward-tilt-sign", "host/bringup.py",
-             'xj, xs = _axis([-c for c in d], "tilted forward")',
-             'xj, xs = _axis(d, "tilted forward")',
+             'xj, xs = _axis([-c for c in d], "tilted forward", TILT_MIN)',
+             'xj, xs = _axis(d, "tilted forward", TILT_MIN)',
              ("tests/host/test_bringup_logic.py::test_every_orientation_is_found_from_its_tilts",
               f"{BRINGUP}[board-rotated:yaw=90]"),
              "issue 20: nose down, the up vector gains -x: body x is the change reversed"),
@@ -679,9 +679,10 @@ MUTATIONS: list[Mutation] = [
              (f"{BRINGUP}[knee-offset:side=right,ticks=120]",),
              "issue 20: a knee zero set in idle must not swing the knee at the next arming"),
     Mutation("emu-servo-by-role-not-id", "firmware/hal/emu/emu_servos.c",
-             "if (!s->present || s->ct[CT_ID] != id || s->ct[CT_BAUD_RATE] != baud) continue;",
+             "if (!s->present || s->ct[XM430_ADDR_ID] != id || "
+             "s->ct[XM430_ADDR_BAUD_RATE] != baud) continue;",
              "(void)id; /* still compiles */\n"
-             "    if (!s->present || j != role || s->ct[CT_BAUD_RATE] != baud) continue;",
+             "    if (!s->present || j != role || s->ct[XM430_ADDR_BAUD_RATE] != baud) continue;",
              (f"{BRINGUP}[wheel-ids-swapped]",),
              "issue 20: the firmware addresses servos by ID; swapped IDs drive the other wheel"),
     Mutation("replay-many-one-delay", "hil/replay.py",
