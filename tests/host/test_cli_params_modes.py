@@ -291,8 +291,9 @@ def test_emulate_ctl_sends_the_truth_socket_commands(tmp_path: Path, capsys) -> 
     place, reset, pause, resume, fault = truth.requests
     # 90 deg = pi/2 rad, -10 deg = -0.17453 rad: the socket speaks radians
     assert place == {"cmd": "place", "x": 1.0, "y": 0.0, "yaw": pytest.approx(math.pi / 2),
-                     "pitch": pytest.approx(-0.174532925)}
-    assert reset == {"cmd": "place", "x": 0.0, "y": 0.0, "yaw": 0.0, "pitch": 0.0}
+                     "pitch": pytest.approx(-0.174532925), "stand": False}
+    assert reset == {"cmd": "place", "x": 0.0, "y": 0.0, "yaw": 0.0, "pitch": 0.0,
+                     "stand": False}
     assert pause == {"cmd": "pause"} and resume == {"cmd": "resume"}
     assert fault == {"cmd": "fault", "spec": "push:force=30"}
 
